@@ -1,0 +1,20 @@
+"""Shim for colcon's ament_python build; all metadata lives in pyproject.toml."""
+
+from glob import glob
+
+from setuptools import setup
+
+PACKAGE = "uav_camera_array"
+
+setup(
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/calib", glob("calib/*.yaml")),
+        # Node executables: `ros2 run uav_camera_array <name>` looks in lib/<package>/.
+        (f"lib/{PACKAGE}", glob("nodes/*")),
+    ],
+)

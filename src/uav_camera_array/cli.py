@@ -1,0 +1,73 @@
+"""``uav-camera-array <command>``: the offline face of the pipeline (CONTRACTS.md).
+
+Each command is an action module in :mod:`uav_camera_array.commands` with
+``register(subparsers)`` (adds its parser, sets ``func``) and ``run(args) -> int``.
+Actions load inputs, call the algorithm modules and write outputs; bad input is a
+:class:`~uav_camera_array.errors.UserError`, printed here as one line, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+from . import __version__
+from .errors import UserError
+
+# Order is the order of `--help`: the pipeline, then the tools around it.
+COMMANDS = (
+    "demo",
+    "simulate",
+    "replay",
+    "detect",
+    "triangulate",
+    "evaluate",
+    "uplink",
+    "calibrate",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="uav-camera-array",
+        description="A ground array of cameras as a position sensor for UAVs.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"{__package__}.commands.{name}")
+        except ModuleNotFoundError as exc:  # DEVONLY: while commands are being written
+            if exc.name == f"{__package__}.commands.{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)],
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"uav-camera-array: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("uav-camera-array: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

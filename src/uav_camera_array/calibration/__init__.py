@@ -1,0 +1,1 @@
+"""Camera calibration: file formats (``io``), intrinsics, surveyed extrinsics, self-calibration."""

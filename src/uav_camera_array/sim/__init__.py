@@ -1,0 +1,1 @@
+"""Synthetic flights: scenarios, trajectories, image rendering and detection-level simulation."""

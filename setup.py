@@ -7,6 +7,7 @@ from setuptools import setup
 PACKAGE = "uav_camera_array"
 
 setup(
+    python_requires=">=3.10",
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -57,7 +57,8 @@ def param(
 ) -> Any:
     """A dataclass field carrying a documented, range-checked parameter.
 
-    Mutable defaults (lists) are copied per instance; nested parameter groups are
+    List defaults become tuples (the dataclasses are frozen and hashable, and a
+    value read from a file is a tuple too); nested parameter groups are
     dataclasses used as the default.
     """
     meta = {
@@ -69,8 +70,10 @@ def param(
             "dynamic": dynamic,
         }
     }
-    if isinstance(default, list | dict):
-        return dataclasses.field(default_factory=lambda: type(default)(default), metadata=meta)
+    if isinstance(default, list):
+        default = tuple(default)
+    if isinstance(default, dict):
+        return dataclasses.field(default_factory=lambda: dict(default), metadata=meta)
     if dataclasses.is_dataclass(default):
         return dataclasses.field(default_factory=lambda: default, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -93,7 +96,9 @@ def load_parameter_files(paths: Iterable[str | Path]) -> dict[str, dict[str, Any
         if doc is None:
             continue
         if not isinstance(doc, dict):
-            raise ConfigError(f"{path}: expected a mapping of node names to {{ros__parameters: ...}}")
+            raise ConfigError(
+                f"{path}: expected a mapping of node names to {{ros__parameters: ...}}"
+            )
         for node, body in doc.items():
             if not isinstance(body, dict) or "ros__parameters" not in body:
                 raise ConfigError(f"{path}: {node}: expected a 'ros__parameters' mapping")
@@ -115,7 +120,9 @@ def load_parameters(paths: Iterable[str | Path], node_name: str) -> dict[str, An
     return _deep_merge(out, files.get(node_name.lstrip("/"), {}))
 
 
-def from_parameters(cls: type[T], params: Mapping[str, Any] | None, source: str = "parameters") -> T:
+def from_parameters(
+    cls: type[T], params: Mapping[str, Any] | None, source: str = "parameters"
+) -> T:
     """Build the dataclass ``cls`` from a (nested or dotted) parameter mapping.
 
     Unknown names, wrong types and out-of-range values raise :class:`ConfigError`
@@ -145,7 +152,9 @@ def describe(cls: type, prefix: str = "") -> list[ParamInfo]:
         name = f"{prefix}{f.name}"
         default = _default_of(f)
         if dataclasses.is_dataclass(hints.get(f.name)) or dataclasses.is_dataclass(default):
-            sub = hints.get(f.name) if dataclasses.is_dataclass(hints.get(f.name)) else type(default)
+            sub = (
+                hints.get(f.name) if dataclasses.is_dataclass(hints.get(f.name)) else type(default)
+            )
             infos.extend(describe(sub, prefix=name + "."))
             continue
         meta = f.metadata.get(_META, {})
@@ -281,7 +290,11 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
             return value
         raise ConfigError(f"{where}: expected true or false, got {value!r}")
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int | float) or float(value) != int(value):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or float(value) != int(value)
+        ):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
         return int(value)
     if hint is float:

@@ -58,7 +58,9 @@ def _rows(path: Path, required: tuple[str, ...]) -> Iterator[tuple[int, dict[str
         names = [n.strip() for n in reader.fieldnames]
         missing = [c for c in required if c not in names]
         if missing:
-            raise CsvError(f"{path}:1: header lacks column {missing[0]} (expected {','.join(required)})")
+            raise CsvError(
+                f"{path}:1: header lacks column {missing[0]} (expected {','.join(required)})"
+            )
         reader.fieldnames = names
         for row in reader:
             yield reader.line_num, row
@@ -109,14 +111,20 @@ def read_detections(
             if not camera:
                 raise CsvError(f"{path}:{line}: column camera is empty")
             if known is not None and camera not in known:
-                raise CsvError(f"{path}:{line}: unknown camera {camera!r} (calibrated: {', '.join(sorted(known))})")
+                raise CsvError(
+                    f"{path}:{line}: unknown camera {camera!r} (calibrated: {', '.join(sorted(known))})"
+                )
             stamp = _num(row, "stamp", path, line)
             empty = (row.get("u") or "").strip() == "" and (row.get("v") or "").strip() == ""
             if not empty:
                 u = _num(row, "u", path, line)
                 v = _num(row, "v", path, line)
                 area = _num(row, "area", path, line) if (row.get("area") or "").strip() else 1.0
-                inten = _num(row, "intensity", path, line) if (row.get("intensity") or "").strip() else 0.0
+                inten = (
+                    _num(row, "intensity", path, line)
+                    if (row.get("intensity") or "").strip()
+                    else 0.0
+                )
         except CsvError as exc:
             if strict:
                 raise
@@ -147,7 +155,9 @@ def read_detections(
         yield frame
 
 
-def read_tracks(path: str | Path, strict: bool = True, stats: ReadStats | None = None) -> Iterator[TrackSet]:
+def read_tracks(
+    path: str | Path, strict: bool = True, stats: ReadStats | None = None
+) -> Iterator[TrackSet]:
     """Stream :class:`TrackSet` s from a tracks CSV, grouping adjacent rows of one stamp.
 
     The covariance is rebuilt as isotropic from ``sigma`` (the file keeps no more).
@@ -162,7 +172,10 @@ def read_tracks(path: str | Path, strict: bool = True, stats: ReadStats | None =
             stamp = _num(row, "stamp", path, line)
             tid = _num(row, "track_id", path, line)
             pos = [_num(row, k, path, line) for k in ("x", "y", "z")]
-            vel = [_num(row, k, path, line) if (row.get(k) or "").strip() else 0.0 for k in ("vx", "vy", "vz")]
+            vel = [
+                _num(row, k, path, line) if (row.get(k) or "").strip() else 0.0
+                for k in ("vx", "vy", "vz")
+            ]
             sigma = _num(row, "sigma", path, line) if (row.get("sigma") or "").strip() else 0.0
             if current is not None and stamp < current:
                 raise CsvError(f"{path}:{line}: stamp {stamp!r} goes back from {current!r}")
@@ -202,7 +215,9 @@ def read_truth(path: str | Path) -> np.ndarray:
 def read_raw(path: str | Path) -> np.ndarray:
     """Raw triangulations as a structured array (the ``--raw`` layout)."""
     path = Path(path)
-    rows = [tuple(_num(row, k, path, line) for k in RAW_HEADER) for line, row in _rows(path, RAW_HEADER)]
+    rows = [
+        tuple(_num(row, k, path, line) for k in RAW_HEADER) for line, row in _rows(path, RAW_HEADER)
+    ]
     dtype = [(n, np.int64 if n in ("group", "n_views") else np.float64) for n in RAW_HEADER]
     return np.array(rows, dtype=dtype)
 
@@ -256,7 +271,9 @@ class DetectionWriter(_Writer):
             self.rows += 1
             return
         for (u, v), a, i in zip(d.uv, d.area, d.intensity):
-            self._csv.writerow((stamp, frame.camera, f"{u:.4f}", f"{v:.4f}", f"{a:.1f}", f"{i:.2f}"))
+            self._csv.writerow(
+                (stamp, frame.camera, f"{u:.4f}", f"{v:.4f}", f"{a:.1f}", f"{i:.2f}")
+            )
         self.rows += len(d)
         self._handle.flush() if self.rows % 10000 == 0 else None
 
@@ -274,7 +291,13 @@ class TrackWriter(_Writer):
                 continue
             p, v = t.position, t.velocity
             self._csv.writerow(
-                (f"{t.stamp:.9f}", t.track_id, *(f"{x:.4f}" for x in p), *(f"{x:.4f}" for x in v), f"{t.sigma:.4f}")
+                (
+                    f"{t.stamp:.9f}",
+                    t.track_id,
+                    *(f"{x:.4f}" for x in p),
+                    *(f"{x:.4f}" for x in v),
+                    f"{t.sigma:.4f}",
+                )
             )
             self.rows += 1
 
@@ -286,7 +309,15 @@ class RawWriter(_Writer):
         super().__init__(target, RAW_HEADER)
 
     def write(self, stamp: float, group: int, point, reproj_rms: float, n_views: int) -> None:
-        self._csv.writerow((f"{stamp:.9f}", int(group), *(f"{x:.4f}" for x in point), f"{reproj_rms:.4f}", int(n_views)))
+        self._csv.writerow(
+            (
+                f"{stamp:.9f}",
+                int(group),
+                *(f"{x:.4f}" for x in point),
+                f"{reproj_rms:.4f}",
+                int(n_views),
+            )
+        )
         self.rows += 1
 
 
@@ -297,5 +328,12 @@ class TruthWriter(_Writer):
         super().__init__(target, TRUTH_HEADER + ("vx", "vy", "vz"))
 
     def write(self, stamp: float, track_id: int, position, velocity) -> None:
-        self._csv.writerow((f"{stamp:.9f}", int(track_id), *(f"{x:.5f}" for x in position), *(f"{x:.5f}" for x in velocity)))
+        self._csv.writerow(
+            (
+                f"{stamp:.9f}",
+                int(track_id),
+                *(f"{x:.5f}" for x in position),
+                *(f"{x:.5f}" for x in velocity),
+            )
+        )
         self.rows += 1

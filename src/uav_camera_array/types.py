@@ -19,7 +19,9 @@ def _as_array(value, shape_tail: tuple[int, ...], name: str, dtype=np.float64) -
     if arr.ndim == 1 and shape_tail and arr.size == 0:
         arr = arr.reshape((0, *shape_tail))
     if arr.shape[1:] != shape_tail:
-        raise ValueError(f"{name}: expected shape (N, {', '.join(map(str, shape_tail))}), got {arr.shape}")
+        raise ValueError(
+            f"{name}: expected shape (N, {', '.join(map(str, shape_tail))}), got {arr.shape}"
+        )
     arr.setflags(write=False)
     return arr
 
@@ -59,7 +61,9 @@ class Detections:
         return cls(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
 
     def select(self, mask_or_index) -> Detections:
-        return Detections(self.uv[mask_or_index], self.area[mask_or_index], self.intensity[mask_or_index])
+        return Detections(
+            self.uv[mask_or_index], self.area[mask_or_index], self.intensity[mask_or_index]
+        )
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,71 @@
+"""``uav-camera-array demo [-o OUT]``: the bundled sample flight through the whole pipeline.
+
+Replays ``bags/<sample>/`` (a simulated recording with its ``calib/`` and
+ground truth, see ``bags/README.md``) exactly as ``replay`` would, then prints
+the accuracy against the truth and where the outputs are. The sample is found
+in the source checkout or, after ``pip install .``, under
+``<prefix>/share/uav_camera_array/bags`` (setup.py ``data_files``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..errors import UserError
+from ..pipeline import find_data, replay
+from .replay import print_summary
+
+SAMPLE = "sample"
+
+
+class DemoError(UserError):
+    """The bundled sample recording cannot be found or used."""
+
+
+def sample_bag() -> tuple[Path, Path]:
+    """(bag folder, calib folder) of the bundled sample; raises :class:`DemoError` if absent."""
+    root = find_data("bags", SAMPLE, marker="calib")
+    if root is None:
+        raise DemoError(
+            f"the sample recording bags/{SAMPLE}/ is not installed (reinstall the package, "
+            "or run `uav-camera-array replay BAG --calib DIR -o OUT` on your own bag)"
+        )
+    bag = root / "bag"
+    if not (bag / "metadata.yaml").is_file():
+        raise DemoError(f"{bag}: the sample recording is incomplete (no metadata.yaml)")
+    return bag, root / "calib"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demo",
+        help="replay the bundled sample bag through the whole pipeline and report accuracy "
+        "against its ground truth",
+    )
+    parser.add_argument(
+        "-o",
+        "--out",
+        type=Path,
+        default=Path("demo_out"),
+        metavar="OUT",
+        help="output folder (default: ./demo_out)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="parallel detection lanes"
+    )
+    parser.add_argument("--no-plots", action="store_true", help="do not draw the evaluation plots")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay the sample; returns 0, or 1 if the sample has no ground truth to score."""
+    bag, calib = sample_bag()
+    print(f"demo: replaying the sample recording {bag}", file=sys.stdout)
+    result = replay(bag, calib, args.out, workers=args.workers, plots=not args.no_plots)
+    print_summary(result, sys.stdout)
+    if result.evaluation is None:
+        print("demo: the sample has no ground truth; nothing to score", file=sys.stderr)
+        return 1
+    return 0

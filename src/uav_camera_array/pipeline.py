@@ -1,0 +1,973 @@
+"""Offline replay of a rosbag2 through the whole pipeline, with the nodes' own code.
+
+The ROS nodes are thin wrappers: a message comes in, :mod:`.messages` turns it
+into plain data, a stage object (one detector per camera from
+:func:`.detection.make_detector`, :class:`.association.AssociatorStage`,
+:class:`.tracking.TrackerStage`, :class:`.selection.TargetSelector`) does the
+work, and :mod:`.messages` turns the result back into messages. :func:`replay`
+wires exactly those objects and functions together over a recorded bag, so a
+replay exercises what runs on the robot, and writes what the nodes would have
+published into an output bag (plus CSVs and a JSON report).
+
+Streaming and memory: :class:`.bagio.BagReader` yields one message at a time in
+log-time order; images go to bounded worker lanes and come back in submission
+order, so at most ``max_inflight`` decoded images exist at once whatever the bag
+length. All outputs are written incrementally and closed in ``finally`` blocks:
+a corrupt message is skipped and counted, a fatal error still leaves the CSVs,
+the output bag and ``report.json`` of everything processed before it.
+
+Parallelism: decoding (PNG) and detection of different cameras run in parallel
+lanes. A camera always goes to the same lane, so its detector (ViBe is
+stateful) sees its frames in order, in one thread or process. Results are
+consumed strictly in submission order, which makes the output independent of
+scheduling. ``executor="thread"`` shares memory (cv2 releases the GIL in
+``imdecode`` and most image kernels); ``executor="process"`` sidesteps the GIL
+for the Python parts of detection at the cost of pickling each message.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures as cf
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from . import config as config_mod
+from .errors import UserError
+from .progress import Progress
+from .types import DetectionFrame, Detections, Observations
+
+log = logging.getLogger(__name__)
+
+PACKAGE = "uav_camera_array"
+
+# Topic suffixes of CONTRACTS.md ("ROS 2 graph" and "Bags").
+IMAGE_SUFFIX = "/image_raw"
+COMPRESSED_SUFFIX = "/image_raw/compressed"
+DETECTIONS_SUFFIX = "/detections"
+CAMERA_INFO_SUFFIX = "/camera_info"
+TRUTH_TOPIC = "/ground_truth/tracks"
+
+IMAGE_TYPE = "sensor_msgs/msg/Image"
+COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+
+# What the output bag holds: the topics the nodes publish (CONTRACTS.md).
+OUTPUT_TOPICS = {
+    "/uav/observations": CLOUD_TYPE,
+    "/uav/tracks": CLOUD_TYPE,
+    "/uav/pose": "geometry_msgs/msg/PoseStamped",
+    "/uav/pose_cov": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "/uav/odom": "nav_msgs/msg/Odometry",
+    "/uav/markers": "visualization_msgs/msg/MarkerArray",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
+}
+
+# Node sections of config/*.yaml the replay reads (the nodes' own settings).
+DETECTOR_NODE = "detector"
+ASSOCIATOR_NODE = "associator"
+TRACKER_NODE = "tracker"
+
+
+class ReplayError(UserError):
+    """The replay cannot run on this input; the message names the bag, topic or file."""
+
+
+# --------------------------------------------------------------------------- locating data
+
+
+def share_dirs() -> list[Path]:
+    """Where the package's data folders (config/, calib/, bags/) may be, best first.
+
+    A source checkout or editable install keeps them at the repository root, two
+    levels above the package; ``pip install .`` and colcon put them under
+    ``<prefix>/share/uav_camera_array`` (setup.py ``data_files``), where
+    ``<prefix>`` is three levels above ``site-packages/uav_camera_array``, or
+    ``sys.prefix`` / the user base.
+    """
+    pkg = Path(__file__).resolve().parent
+    out = [pkg.parents[1]]
+    candidates = [pkg.parents[3] if len(pkg.parents) > 3 else None, Path(sys.prefix)]
+    try:
+        import site
+
+        candidates.append(Path(site.getuserbase()))
+    except (ImportError, AttributeError):
+        pass
+    for prefix in candidates:
+        if prefix is not None:
+            out.append(prefix / "share" / PACKAGE)
+    seen: list[Path] = []
+    for p in out:
+        if p not in seen:
+            seen.append(p)
+    return seen
+
+
+def find_data(*parts: str, marker: str | None = None) -> Path | None:
+    """The first ``share_dirs()/parts`` that exists (and contains ``marker`` if given)."""
+    for base in share_dirs():
+        path = base.joinpath(*parts)
+        if path.exists() and (marker is None or (path / marker).exists()):
+            return path
+    return None
+
+
+def default_config_paths() -> list[Path]:
+    """The package's ``config/`` folder, or nothing (every stage then uses its defaults)."""
+    path = find_data("config")
+    return [path] if path is not None and any(path.glob("*.yaml")) else []
+
+
+# --------------------------------------------------------------------------- report
+
+
+@dataclass
+class StageTimer:
+    """Wall time spent in one stage and how many items it handled."""
+
+    seconds: float = 0.0
+    items: int = 0
+
+    def add(self, seconds: float, items: int = 1) -> None:
+        self.seconds += seconds
+        self.items += items
+
+    def to_dict(self) -> dict[str, float]:
+        return {"wall_s": round(self.seconds, 6), "items": self.items}
+
+
+@dataclass
+class ReplayStats:
+    """Everything the replay counts; becomes ``report.json``."""
+
+    stages: dict[str, StageTimer] = field(
+        default_factory=lambda: {
+            k: StageTimer() for k in ("read", "decode", "detect", "associate", "track", "write")
+        }
+    )
+    messages: collections.Counter = field(default_factory=collections.Counter)
+    frames: collections.Counter = field(default_factory=collections.Counter)
+    detections: int = 0
+    observations: int = 0
+    groups: int = 0
+    track_sets: int = 0
+    track_rows: int = 0
+    track_ids: set = field(default_factory=set)
+    poses: int = 0
+    truth_rows: int = 0
+    size_mismatch: collections.Counter = field(default_factory=collections.Counter)
+    decode_failed: collections.Counter = field(default_factory=collections.Counter)
+    unknown_topics: collections.Counter = field(default_factory=collections.Counter)
+    superseded_detections: collections.Counter = field(default_factory=collections.Counter)
+    undeserializable: int = 0
+    warnings: list[str] = field(default_factory=list)
+    first_stamp: float | None = None
+    last_stamp: float | None = None
+    wall_s: float = 0.0
+
+    def warn(self, message: str) -> None:
+        """Log and keep the first few warnings for the report."""
+        log.warning(message)
+        if len(self.warnings) < 50:
+            self.warnings.append(message)
+
+    def stamp(self, t: float) -> None:
+        if self.first_stamp is None or t < self.first_stamp:
+            self.first_stamp = t
+        if self.last_stamp is None or t > self.last_stamp:
+            self.last_stamp = t
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_stamp is None or self.last_stamp is None:
+            return 0.0
+        return self.last_stamp - self.first_stamp
+
+    @property
+    def realtime_factor(self) -> float | None:
+        return self.duration_s / self.wall_s if self.wall_s > 0 and self.duration_s > 0 else None
+
+    def to_dict(self) -> dict[str, Any]:
+        rt = self.realtime_factor
+        return {
+            "duration_s": round(self.duration_s, 6),
+            "wall_s": round(self.wall_s, 6),
+            "realtime_factor": round(rt, 4) if rt is not None else None,
+            "stages": {k: v.to_dict() for k, v in self.stages.items()},
+            "counts": {
+                "messages": dict(sorted(self.messages.items())),
+                "frames": dict(sorted(self.frames.items())),
+                "detections": self.detections,
+                "observation_sets": self.observations,
+                "groups": self.groups,
+                "track_sets": self.track_sets,
+                "track_rows": self.track_rows,
+                "track_ids": len(self.track_ids),
+                "poses": self.poses,
+                "truth_rows": self.truth_rows,
+            },
+            "drops": {
+                "undeserializable_messages": self.undeserializable,
+                "image_size_mismatch": dict(sorted(self.size_mismatch.items())),
+                "image_decode_failed": dict(sorted(self.decode_failed.items())),
+                "unknown_topics": dict(sorted(self.unknown_topics.items())),
+                "superseded_detection_messages": dict(sorted(self.superseded_detections.items())),
+            },
+            "warnings": list(self.warnings),
+        }
+
+
+@dataclass
+class ReplayResult:
+    """What :func:`replay` produced: output paths, the report dict and the evaluation."""
+
+    out_dir: Path
+    report: dict[str, Any]
+    evaluation: Any | None = None
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- workers
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """One camera frame after decode + detection (or why it was dropped)."""
+
+    camera: str
+    stamp: float
+    detections: Detections | None
+    decode_s: float = 0.0
+    detect_s: float = 0.0
+    problem: str | None = None  # "size" | "decode"
+    message: str = ""
+
+
+class _Lane:
+    """Detectors of some cameras, run in one thread or process (see the module docstring)."""
+
+    def __init__(self, rig, detector_params: Mapping[str, Any], cameras: Sequence[str]) -> None:
+        from .detection import make_detector
+
+        self.rig = rig
+        self.detectors = {name: make_detector(detector_params) for name in cameras}
+
+    def run(self, camera: str, stamp: float, msg: Any) -> FrameResult:
+        from .messages import image_from_msg
+
+        t0 = time.perf_counter()
+        try:
+            image = image_from_msg(msg)
+        except (UserError, ValueError) as exc:
+            return FrameResult(
+                camera, stamp, None, time.perf_counter() - t0, 0.0, "decode", str(exc)
+            )
+        t1 = time.perf_counter()
+        height, width = image.shape[:2]
+        try:
+            self.rig.check_image_size(camera, width, height)
+        except UserError as exc:
+            return FrameResult(camera, stamp, None, t1 - t0, 0.0, "size", str(exc))
+        detections = self.detectors[camera].detect(image)
+        return FrameResult(camera, stamp, detections, t1 - t0, time.perf_counter() - t1)
+
+
+_PROCESS_LANE: _Lane | None = None
+
+
+def _process_init(rig, detector_params, cameras) -> None:
+    global _PROCESS_LANE
+    _PROCESS_LANE = _Lane(rig, detector_params, cameras)
+
+
+def _process_run(camera: str, stamp: float, msg: Any) -> FrameResult:
+    assert _PROCESS_LANE is not None, "worker process not initialised"
+    return _PROCESS_LANE.run(camera, stamp, msg)
+
+
+class _Done:
+    """A finished "future" so detection messages queue up in order with images."""
+
+    def __init__(self, value: FrameResult) -> None:
+        self._value = value
+
+    def done(self) -> bool:
+        return True
+
+    def result(self) -> FrameResult:
+        return self._value
+
+
+class DetectionLanes:
+    """Ordered, bounded parallel decode + detection, one lane per worker.
+
+    ``submit`` returns at once unless ``max_inflight`` frames are pending, in
+    which case the oldest is waited for and returned (back-pressure keeps memory
+    flat). ``ready()`` yields finished frames in submission order.
+    """
+
+    def __init__(
+        self,
+        rig,
+        cameras: Sequence[str],
+        detector_params: Mapping[str, Any],
+        workers: int,
+        executor: str = "thread",
+        max_inflight: int | None = None,
+    ) -> None:
+        if executor not in ("thread", "process", "inline"):
+            raise ReplayError(f"--executor: expected thread, process or inline, got {executor!r}")
+        self.workers = max(1, int(workers))
+        self.executor = executor if self.workers > 1 or executor == "process" else "inline"
+        self.max_inflight = max_inflight or 4 * self.workers
+        names = list(cameras)
+        self.lane_of = {name: i % self.workers for i, name in enumerate(names)}
+        groups = [[n for n in names if self.lane_of[n] == i] for i in range(self.workers)]
+        self._pending: collections.deque = collections.deque()
+        self._lanes: list[_Lane] = []
+        self._pools: list[cf.Executor] = []
+        if self.executor == "inline":
+            self._lanes = [_Lane(rig, detector_params, names)]
+            self.lane_of = {n: 0 for n in names}
+        elif self.executor == "thread":
+            self._lanes = [_Lane(rig, detector_params, g) for g in groups]
+            self._pools = [
+                cf.ThreadPoolExecutor(1, thread_name_prefix=f"lane{i}") for i in range(self.workers)
+            ]
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+            self._pools = [
+                cf.ProcessPoolExecutor(
+                    1,
+                    mp_context=ctx,
+                    initializer=_process_init,
+                    initargs=(rig, dict(detector_params), g),
+                )
+                for g in groups
+            ]
+
+    def submit(self, camera: str, stamp: float, msg: Any) -> list[FrameResult]:
+        """Queue a frame's image message; returns frames that had to be collected to make room."""
+        lane = self.lane_of[camera]
+        if self.executor == "inline":
+            self._pending.append(_Done(self._lanes[0].run(camera, stamp, msg)))
+        elif self.executor == "thread":
+            self._pending.append(
+                self._pools[lane].submit(self._lanes[lane].run, camera, stamp, msg)
+            )
+        else:
+            self._pending.append(self._pools[lane].submit(_process_run, camera, stamp, msg))
+        out = []
+        while len(self._pending) > self.max_inflight:
+            out.append(self._pending.popleft().result())
+        return out
+
+    def put(self, frame: FrameResult) -> None:
+        """Queue an already-detected frame (a detections message) behind earlier images."""
+        self._pending.append(_Done(frame))
+
+    def ready(self) -> list[FrameResult]:
+        """Frames finished so far, in submission order (stops at the first unfinished)."""
+        out = []
+        while self._pending and self._pending[0].done():
+            out.append(self._pending.popleft().result())
+        return out
+
+    def drain(self) -> list[FrameResult]:
+        """Wait for every pending frame, in submission order."""
+        out = []
+        while self._pending:
+            out.append(self._pending.popleft().result())
+        return out
+
+    def close(self) -> None:
+        """Stop the workers (pending work is cancelled)."""
+        for fut in self._pending:
+            if hasattr(fut, "cancel"):
+                fut.cancel()
+        self._pending.clear()
+        for pool in self._pools:
+            pool.shutdown(wait=True, cancel_futures=True)
+        self._pools = []
+
+
+# --------------------------------------------------------------------------- topics
+
+
+@dataclass(frozen=True)
+class TopicPlan:
+    """Which bag topics feed which camera, and what the rest of the bag is."""
+
+    images: dict[str, str]  # topic -> camera
+    detections: dict[str, str]  # topic -> camera
+    truth: str | None
+    camera_info: dict[str, str]
+    superseded: dict[str, str]  # detections topics ignored because images are present
+    unknown: dict[str, str]  # topic -> msgtype
+
+    @property
+    def read_topics(self) -> list[str]:
+        topics = list(self.images) + list(self.detections) + list(self.camera_info)
+        return topics + ([self.truth] if self.truth else [])
+
+
+def plan_topics(topics: Mapping[str, str], cameras: Sequence[str]) -> TopicPlan:
+    """Sort a bag's ``{topic: msgtype}`` into inputs per calibrated camera.
+
+    A camera's images win over its recorded detections (the replay re-detects);
+    raw ``image_raw`` wins over ``image_raw/compressed`` when both were recorded.
+    Raises :class:`ReplayError` when no topic feeds any calibrated camera.
+    """
+    known = set(cameras)
+    images: dict[str, str] = {}
+    dets: dict[str, str] = {}
+    info: dict[str, str] = {}
+    unknown: dict[str, str] = {}
+    truth = None
+    by_camera_img: dict[str, str] = {}
+    for topic, msgtype in sorted(topics.items()):
+        cam, kind = _split_topic(topic)
+        if topic == TRUTH_TOPIC and msgtype == CLOUD_TYPE:
+            truth = topic
+        elif cam in known and kind == COMPRESSED_SUFFIX and msgtype == COMPRESSED_TYPE:
+            by_camera_img.setdefault(cam, topic)
+        elif cam in known and kind == IMAGE_SUFFIX and msgtype == IMAGE_TYPE:
+            by_camera_img[cam] = topic  # raw wins
+        elif cam in known and kind == DETECTIONS_SUFFIX and msgtype == CLOUD_TYPE:
+            dets[topic] = cam
+        elif cam in known and kind == CAMERA_INFO_SUFFIX:
+            info[topic] = cam
+        else:
+            unknown[topic] = msgtype
+    for cam, topic in by_camera_img.items():
+        images[topic] = cam
+    for topic, msgtype in topics.items():
+        cam, kind = _split_topic(topic)
+        if kind in (IMAGE_SUFFIX, COMPRESSED_SUFFIX) and cam in known and topic not in images:
+            unknown.setdefault(topic, msgtype)  # the other image flavour of an imaged camera
+    superseded = {t: c for t, c in dets.items() if c in by_camera_img}
+    dets = {t: c for t, c in dets.items() if t not in superseded}
+    fed = set(images.values()) | set(dets.values())
+    if not fed:
+        listing = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
+        raise ReplayError(
+            f"no image or detection topic for the calibrated cameras {', '.join(cameras)} "
+            f"(expected /<camera>/image_raw[/compressed] or /<camera>/detections; bag has: {listing})"
+        )
+    return TopicPlan(images, dets, truth, info, superseded, unknown)
+
+
+def _split_topic(topic: str) -> tuple[str, str]:
+    for suffix in (COMPRESSED_SUFFIX, IMAGE_SUFFIX, DETECTIONS_SUFFIX, CAMERA_INFO_SUFFIX):
+        if topic.endswith(suffix):
+            return topic[: -len(suffix)].strip("/"), suffix
+    return "", ""
+
+
+# --------------------------------------------------------------------------- replay
+
+
+def stage_parameters(config_paths: Sequence[str | Path] | None) -> dict[str, dict[str, Any]]:
+    """The detector, associator and tracker nodes' parameters from ``config_paths``.
+
+    ``None`` means the package's ``config/``; raises :class:`~.config.ConfigError`.
+    """
+    paths = default_config_paths() if config_paths is None else [Path(p) for p in config_paths]
+    if not paths:
+        return {DETECTOR_NODE: {}, ASSOCIATOR_NODE: {}, TRACKER_NODE: {}}
+    return {
+        node: config_mod.load_parameters(paths, node)
+        for node in (DETECTOR_NODE, ASSOCIATOR_NODE, TRACKER_NODE)
+    }
+
+
+def _bag_topics(reader) -> dict[str, str]:
+    topics = reader.topics
+    if isinstance(topics, Mapping):
+        return {
+            str(k): str(v if isinstance(v, str) else getattr(v, "msgtype", v))
+            for k, v in topics.items()
+        }
+    return {str(t.name if hasattr(t, "name") else t.topic): str(t.msgtype) for t in topics}
+
+
+def find_truth(bag: Path) -> Path | None:
+    """A ``truth.csv`` in the bag folder or beside the bag, if there is one."""
+    bag = Path(bag)
+    for cand in (
+        bag / "truth.csv",
+        bag.parent / "truth.csv",
+        bag.with_name(bag.name + ".truth.csv"),
+    ):
+        if cand.is_file():
+            return cand
+    return None
+
+
+class _Outputs:
+    """OUT/ files, opened lazily and closed in ``finally`` by :func:`replay`."""
+
+    def __init__(self, out_dir: Path, write_bag: bool, topics: Iterable[tuple[str, str]]) -> None:
+        from .csvio import DetectionWriter, TrackWriter
+
+        self.out_dir = out_dir
+        self.files: dict[str, Path] = {
+            "detections": out_dir / "detections.csv",
+            "tracks": out_dir / "tracks.csv",
+            "report": out_dir / "report.json",
+        }
+        self.detections = DetectionWriter(self.files["detections"])
+        self.tracks = TrackWriter(self.files["tracks"])
+        self.bag = None
+        self._closers: list[Callable[[], None]] = [self.detections.close, self.tracks.close]
+        if write_bag:
+            from .bagio import BagWriter
+
+            path = out_dir / "bag"
+            if path.exists():
+                _remove_bag(path)
+            self.files["bag"] = path
+            self.bag = BagWriter(path)
+            opened = self.bag.__enter__() if hasattr(self.bag, "__enter__") else self.bag
+            self.bag = opened if opened is not None else self.bag
+            self._closers.append(
+                lambda: (
+                    self.bag.__exit__(None, None, None)
+                    if hasattr(self.bag, "__exit__")
+                    else self.bag.close()
+                )
+            )
+            for topic, msgtype in topics:
+                self.bag.add_topic(topic, msgtype)
+
+    def write(self, topic: str, msg: Any, stamp: float) -> None:
+        if self.bag is not None:
+            self.bag.write(topic, msg, stamp)
+
+    def close(self) -> list[str]:
+        problems = []
+        for close in self._closers:
+            try:
+                close()
+            except Exception as exc:  # noqa: BLE001 - every output must get its chance to close
+                problems.append(f"closing output: {exc}")
+        self._closers = []
+        return problems
+
+
+def _remove_bag(path: Path) -> None:
+    # Only a previous replay's output bag (metadata.yaml + storage files) is removed.
+    if path.is_dir() and (not any(path.iterdir()) or (path / "metadata.yaml").exists()):
+        for child in path.iterdir():
+            if child.is_file():
+                child.unlink()
+        path.rmdir()
+    else:
+        raise ReplayError(
+            f"{path}: exists and is not a previous replay's output bag; choose another -o"
+        )
+
+
+def replay(
+    bag: str | Path,
+    calib: str | Path,
+    out: str | Path,
+    *,
+    config: Sequence[str | Path] | None = None,
+    workers: int | None = None,
+    executor: str = "thread",
+    write_bag: bool = True,
+    truth: str | Path | None = None,
+    plots: bool = True,
+    progress: bool | None = None,
+    stream: TextIO | None = None,
+) -> ReplayResult:
+    """Run detection → association → triangulation/tracking over ``bag``; write ``out``/.
+
+    ``out``/ gets ``detections.csv``, ``tracks.csv``, ``bag/`` (unless
+    ``write_bag`` is false), ``report.json`` and, with ground truth (the bag's
+    ``/ground_truth/tracks``, a ``truth.csv`` beside it, or ``truth``), the
+    evaluation in the report and its plots. ``workers``: parallel decode +
+    detection lanes (default: the CPU count). ``progress``: None shows the bar
+    when ``stream`` is a terminal.
+
+    Raises :class:`ReplayError` for a missing bag, no usable topics or a failure
+    part-way (after writing what was processed), :class:`~.calibration.io.CalibrationError`
+    for an unusable ``calib`` and :class:`~.config.ConfigError` for bad parameters.
+    """
+    from . import messages
+    from .association import AssociatorStage
+    from .bagio import BagReader
+    from .calibration.io import load_rig
+    from .selection import SelectionParams, TargetSelector
+    from .tracking import TrackerStage
+
+    bag = Path(bag)
+    out_dir = Path(out)
+    stream = stream if stream is not None else sys.stderr
+    if not bag.exists():
+        raise ReplayError(
+            f"{bag}: no such rosbag2 (a folder with metadata.yaml, or an .mcap/.db3 file)"
+        )
+    rig = load_rig(calib)
+    params = stage_parameters(config)
+    truth_csv = Path(truth) if truth is not None else find_truth(bag)
+    if truth_csv is not None and not truth_csv.is_file():
+        raise ReplayError(f"{truth_csv}: no such ground-truth file (--truth)")
+    workers = workers if workers is not None else (os.cpu_count() or 1)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ReplayError(
+            f"{out_dir}: cannot create the output folder: {exc.strerror or exc}"
+        ) from exc
+
+    stats = ReplayStats()
+    types = messages.rosbags_types()
+    associator = AssociatorStage(
+        rig, _stage_settings(AssociatorStage, params[ASSOCIATOR_NODE], ASSOCIATOR_NODE)
+    )
+    tracker = TrackerStage(rig, _stage_settings(TrackerStage, params[TRACKER_NODE], TRACKER_NODE))
+    selection_params = params[TRACKER_NODE].get("selection")
+    selector = TargetSelector(
+        config_mod.from_parameters(SelectionParams, selection_params, "tracker.selection")
+        if selection_params
+        else None
+    )
+    truth_rows: list[np.ndarray] = []
+    track_rows: list[tuple] = []
+    error: BaseException | None = None
+    outputs: _Outputs | None = None
+    lanes: DetectionLanes | None = None
+    t_start = time.perf_counter()
+    last_diag = -math.inf
+
+    reader_cm = BagReader(bag)
+    try:
+        with reader_cm as reader:
+            plan = plan_topics(_bag_topics(reader), rig.names)
+            for topic, msgtype in plan.unknown.items():
+                stats.warn(f"{bag}: topic {topic} ({msgtype}) is not a pipeline input; ignored")
+            for topic, cam in plan.superseded.items():
+                stats.warn(
+                    f"{bag}: {topic} ignored: camera {cam} has images, which are re-detected"
+                )
+            cameras_fed = sorted(
+                set(plan.images.values()) | set(plan.detections.values()), key=rig.names.index
+            )
+            unfed = [c for c in rig.names if c not in cameras_fed]
+            if unfed:
+                stats.warn(
+                    f"{bag}: no images or detections for calibrated camera(s) {', '.join(unfed)}"
+                )
+            out_topics = [(f"/{c}/detections", CLOUD_TYPE) for c in cameras_fed] + list(
+                OUTPUT_TOPICS.items()
+            )
+            outputs = _Outputs(out_dir, write_bag, out_topics)
+            lanes = DetectionLanes(
+                rig, list(plan.images.values()), params[DETECTOR_NODE], workers, executor
+            )
+            total = _message_count(reader, plan.read_topics)
+            show = (
+                progress
+                if progress is not None
+                else bool(getattr(stream, "isatty", lambda: False)())
+            )
+
+            def emit(frame_result: FrameResult) -> None:
+                nonlocal last_diag
+                if frame_result.problem is not None:
+                    counter = (
+                        stats.size_mismatch
+                        if frame_result.problem == "size"
+                        else stats.decode_failed
+                    )
+                    if counter[frame_result.camera] == 0:
+                        stats.warn(
+                            f"{frame_result.message} (camera {frame_result.camera}; frames skipped and counted)"
+                        )
+                    counter[frame_result.camera] += 1
+                    return
+                stats.stages["decode"].add(frame_result.decode_s)
+                stats.stages["detect"].add(frame_result.detect_s)
+                frame = DetectionFrame(
+                    frame_result.camera, frame_result.stamp, frame_result.detections
+                )
+                if outputs.bag is not None and math.isinf(last_diag):
+                    # Static transforms once, at the first data stamp (a stamp of 0
+                    # would make `ros2 bag play` wait decades before the data).
+                    tfs = list(messages.static_transforms(rig, frame.stamp, types))
+                    outputs.write("/tf_static", messages.tf_message(tfs, types), frame.stamp)
+                stats.frames[frame.camera] += 1
+                stats.detections += len(frame)
+                t0 = time.perf_counter()
+                outputs.detections.write(frame)
+                if outputs.bag is not None:
+                    outputs.write(
+                        f"/{frame.camera}/detections",
+                        messages.detections_to_msg(frame, f"{frame.camera}_optical", types),
+                        frame.stamp,
+                    )
+                t1 = time.perf_counter()
+                stats.stages["write"].add(t1 - t0)
+                obs_list = associator.push(frame)
+                stats.stages["associate"].add(time.perf_counter() - t1)
+                for obs in obs_list:
+                    handle_observations(obs)
+                if outputs.bag is not None and frame.stamp - last_diag >= 1.0:
+                    last_diag = frame.stamp
+                    write_diagnostics(frame.stamp)
+
+            def handle_observations(obs: Observations) -> None:
+                stats.observations += 1
+                stats.groups += obs.n_groups
+                t0 = time.perf_counter()
+                tracks = tracker.push(obs)
+                t1 = time.perf_counter()
+                stats.stages["track"].add(t1 - t0)
+                confirmed = tracks.confirmed()
+                # What the associator node does with /uav/tracks: predictions for ghost resolution.
+                associator.set_predictions(
+                    tracks.stamp, np.array([t.position for t in confirmed]).reshape(-1, 3)
+                )
+                target = selector.select(tracks)
+                stats.track_sets += 1
+                stats.track_ids.update(t.track_id for t in confirmed)
+                stats.track_rows += len(confirmed)
+                track_rows.extend(
+                    (t.stamp, t.track_id, *t.position, *t.velocity, t.sigma) for t in confirmed
+                )
+                t2 = time.perf_counter()
+                outputs.tracks.write(tracks)
+                if outputs.bag is not None:
+                    outputs.write(
+                        "/uav/observations", messages.observations_to_msg(obs, types), obs.stamp
+                    )
+                    outputs.write(
+                        "/uav/tracks", messages.tracks_to_msg(tracks, types), tracks.stamp
+                    )
+                    outputs.write(
+                        "/uav/markers", messages.markers_to_msg(tracks, types), tracks.stamp
+                    )
+                    if target is not None:
+                        stats.poses += 1
+                        outputs.write(
+                            "/uav/pose", messages.pose_to_msg(target, types), target.stamp
+                        )
+                        outputs.write(
+                            "/uav/pose_cov", messages.pose_cov_to_msg(target, types), target.stamp
+                        )
+                        outputs.write(
+                            "/uav/odom", messages.odometry_to_msg(target, types), target.stamp
+                        )
+                elif target is not None:
+                    stats.poses += 1
+                stats.stages["write"].add(time.perf_counter() - t2)
+
+            def write_diagnostics(stamp: float) -> None:
+                statuses = _diagnostic_statuses(stats, rig.names, plan)
+                outputs.write(
+                    "/diagnostics", messages.diagnostics_to_msg(statuses, stamp, types), stamp
+                )
+
+            with Progress(
+                "replay", total=total, unit="msg", stream=stream, force=bool(show)
+            ) as bar:
+                bar.live = bool(show)
+                t_read = time.perf_counter()
+                for m in reader.messages(plan.read_topics):
+                    now = time.perf_counter()
+                    stats.stages["read"].add(now - t_read)
+                    stats.messages[m.topic] += 1
+                    if m.topic in plan.images:
+                        cam = plan.images[m.topic]
+                        stamp = messages.stamp_from_msg(m.msg.header.stamp)
+                        stats.stamp(stamp)
+                        for fr in lanes.submit(cam, stamp, m.msg):
+                            emit(fr)
+                    elif m.topic in plan.detections:
+                        frame = messages.detections_from_msg(m.msg, plan.detections[m.topic])
+                        stats.stamp(frame.stamp)
+                        lanes.put(FrameResult(frame.camera, frame.stamp, frame.detections))
+                    elif m.topic == plan.truth:
+                        ts = messages.tracks_from_msg(m.msg)
+                        truth_rows.extend(
+                            (ts.stamp, t.track_id, *t.position, *t.velocity) for t in ts.tracks
+                        )
+                        stats.truth_rows += len(ts)
+                    for fr in lanes.ready():
+                        emit(fr)
+                    bar.update(1, sim_time=stats.last_stamp)
+                    t_read = time.perf_counter()
+                for fr in lanes.drain():
+                    emit(fr)
+                t1 = time.perf_counter()
+                final = associator.flush()
+                stats.stages["associate"].add(time.perf_counter() - t1)
+                for obs in final:
+                    handle_observations(obs)
+                if outputs.bag is not None and stats.last_stamp is not None:
+                    write_diagnostics(stats.last_stamp)
+            stats.undeserializable = _reader_skipped(reader)
+            if stats.undeserializable:
+                stats.warn(
+                    f"{bag}: {stats.undeserializable} message(s) could not be deserialised; skipped"
+                )
+    except BaseException as exc:
+        error = exc
+    finally:
+        if lanes is not None:
+            lanes.close()
+        problems = outputs.close() if outputs is not None else []
+        for p in problems:
+            stats.warn(p)
+        stats.wall_s = time.perf_counter() - t_start
+
+    report = {
+        "status": "ok" if error is None else "failed",
+        "error": None if error is None else _one_line(error),
+        "bag": str(bag),
+        "calib": str(calib),
+        "cameras": list(rig.names),
+        "workers": lanes.workers if lanes is not None else workers,
+        "executor": lanes.executor if lanes is not None else executor,
+    }
+    report.update(stats.to_dict())
+    result = ReplayResult(out_dir, report, files=dict(outputs.files) if outputs is not None else {})
+    if error is None or isinstance(error, UserError):
+        _evaluate_into(result, truth_rows, track_rows, truth_csv, plots, stats)
+    report["warnings"] = list(stats.warnings)
+    _write_report(out_dir / "report.json", report)
+    result.files["report"] = out_dir / "report.json"
+    if error is not None:
+        if isinstance(error, UserError):
+            raise ReplayError(f"{_one_line(error)} (partial outputs in {out_dir})") from error
+        raise error
+    return result
+
+
+def _stage_settings(stage_cls: type, params: Mapping[str, Any], node: str) -> Any:
+    """The stage's parameter dataclass from a node's parameters (the stage may take a mapping)."""
+    params_cls = getattr(stage_cls, "Params", None) or getattr(stage_cls, "params_class", None)
+    if params_cls is not None:
+        return config_mod.from_parameters(params_cls, params, node)
+    return dict(params)
+
+
+def _message_count(reader, topics: Sequence[str]) -> int | None:
+    counts = getattr(reader, "message_counts", None)
+    if isinstance(counts, Mapping):
+        return int(sum(counts.get(t, 0) for t in topics))
+    return None
+
+
+def _reader_skipped(reader) -> int:
+    stats = getattr(reader, "stats", None)
+    if stats is None:
+        return 0
+    for name in ("skipped", "undeserializable", "failed"):
+        value = getattr(stats, name, None)
+        if isinstance(value, int):
+            return value
+        if isinstance(value, Mapping):
+            return int(sum(value.values()))
+    return 0
+
+
+def _diagnostic_statuses(
+    stats: ReplayStats, cameras: Sequence[str], plan: TopicPlan
+) -> list[dict[str, Any]]:
+    out = []
+    for cam in cameras:
+        frames = stats.frames.get(cam, 0)
+        bad = stats.size_mismatch.get(cam, 0) + stats.decode_failed.get(cam, 0)
+        level = 0 if frames and not bad else (1 if frames else 2)
+        out.append(
+            {
+                "name": f"replay/{cam}",
+                "level": level,
+                "message": "ok" if level == 0 else ("frames dropped" if frames else "no frames"),
+                "values": {"frames": frames, "dropped": bad},
+            }
+        )
+    out.append(
+        {
+            "name": "replay/tracker",
+            "level": 0,
+            "message": "ok",
+            "values": {"track_sets": stats.track_sets, "tracks": len(stats.track_ids)},
+        }
+    )
+    return out
+
+
+def _evaluate_into(result, truth_rows, track_rows, truth_csv, plots, stats) -> None:
+    from . import evaluation
+    from .csvio import read_truth
+
+    truth = None
+    source = None
+    if truth_csv is not None:
+        truth = read_truth(truth_csv)
+        source = str(truth_csv)
+    elif truth_rows:
+        names = ["stamp", "track_id", "x", "y", "z", "vx", "vy", "vz"]
+        dtype = [(n, np.int64 if n == "track_id" else np.float64) for n in names]
+        truth = np.array(truth_rows, dtype=dtype)
+        source = TRUTH_TOPIC
+    if truth is None:
+        return
+    names = ["stamp", "track_id", "x", "y", "z", "vx", "vy", "vz", "sigma"]
+    dtype = [(n, np.int64 if n == "track_id" else np.float64) for n in names]
+    tracks = np.array(track_rows, dtype=dtype) if track_rows else np.zeros(0, dtype=dtype)
+    try:
+        ev = evaluation.evaluate(tracks, truth)
+    except UserError as exc:
+        stats.warn(f"evaluation against {source} failed: {exc}")
+        return
+    result.evaluation = ev
+    result.report["evaluation"] = {"truth": source, **ev.to_dict()}
+    if plots:
+        try:
+            paths = evaluation.plot(ev, result.out_dir)
+        except UserError as exc:
+            stats.warn(f"evaluation plots: {exc}")
+            paths = []
+        for i, p in enumerate(paths or []):
+            result.files[f"plot{i}"] = Path(p)
+        result.report["plots"] = [str(p) for p in paths or []]
+
+
+def _write_report(path: Path, report: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    tmp.replace(path)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    return str(obj)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__

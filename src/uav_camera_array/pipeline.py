@@ -542,15 +542,8 @@ class _Outputs:
                 _remove_bag(path)
             self.files["bag"] = path
             self.bag = BagWriter(path)
-            opened = self.bag.__enter__() if hasattr(self.bag, "__enter__") else self.bag
-            self.bag = opened if opened is not None else self.bag
-            self._closers.append(
-                lambda: (
-                    self.bag.__exit__(None, None, None)
-                    if hasattr(self.bag, "__exit__")
-                    else self.bag.close()
-                )
-            )
+            self.bag.open()
+            self._closers.append(self.bag.close)
             for topic, msgtype in topics:
                 self.bag.add_topic(topic, msgtype)
 
@@ -605,259 +598,300 @@ def replay(
     detection lanes (default: the CPU count). ``progress``: None shows the bar
     when ``stream`` is a terminal.
 
-    Raises :class:`ReplayError` for a missing bag, no usable topics or a failure
-    part-way (after writing what was processed), :class:`~.calibration.io.CalibrationError`
-    for an unusable ``calib`` and :class:`~.config.ConfigError` for bad parameters.
+    Raises:
+        ReplayError: a missing bag, no usable topic, an unusable output folder,
+            or a failure part-way (raised after writing what was processed).
+        BagError: the bag cannot be opened.
+        CalibrationError: ``calib`` is unusable.
+        ConfigError: bad parameters in ``config``.
     """
-    from . import messages
-    from .association import AssociatorStage
     from .bagio import BagReader
     from .calibration.io import load_rig
-    from .selection import SelectionParams, TargetSelector
-    from .tracking import TrackerStage
 
     bag = Path(bag)
     out_dir = Path(out)
-    stream = stream if stream is not None else sys.stderr
     if not bag.exists():
-        raise ReplayError(
-            f"{bag}: no such rosbag2 (a folder with metadata.yaml, or an .mcap/.db3 file)"
-        )
+        raise ReplayError(f"{bag}: no such rosbag2 (a folder with metadata.yaml, or a .bag file)")
     rig = load_rig(calib)
     params = stage_parameters(config)
     truth_csv = Path(truth) if truth is not None else find_truth(bag)
     if truth_csv is not None and not truth_csv.is_file():
         raise ReplayError(f"{truth_csv}: no such ground-truth file (--truth)")
-    workers = workers if workers is not None else (os.cpu_count() or 1)
+    with BagReader(bag) as probe:
+        topics = _bag_topics(probe)
+    plan = plan_topics(topics, rig.names)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ReplayError(
             f"{out_dir}: cannot create the output folder: {exc.strerror or exc}"
         ) from exc
-
-    stats = ReplayStats()
-    types = messages.rosbags_types()
-    associator = AssociatorStage(
-        rig, _stage_settings(AssociatorStage, params[ASSOCIATOR_NODE], ASSOCIATOR_NODE)
+    run = _ReplayRun(bag, rig, params, plan, topics, stream if stream is not None else sys.stderr)
+    run.execute(
+        out_dir,
+        workers=workers if workers is not None else (os.cpu_count() or 1),
+        executor=executor,
+        write_bag=write_bag,
+        progress=progress,
     )
-    tracker = TrackerStage(rig, _stage_settings(TrackerStage, params[TRACKER_NODE], TRACKER_NODE))
-    selection_params = params[TRACKER_NODE].get("selection")
-    selector = TargetSelector(
-        config_mod.from_parameters(SelectionParams, selection_params, "tracker.selection")
-        if selection_params
-        else None
-    )
-    truth_rows: list[np.ndarray] = []
-    track_rows: list[tuple] = []
-    error: BaseException | None = None
-    outputs: _Outputs | None = None
-    lanes: DetectionLanes | None = None
-    t_start = time.perf_counter()
-    last_diag = -math.inf
-
-    reader_cm = BagReader(bag)
-    try:
-        with reader_cm as reader:
-            plan = plan_topics(_bag_topics(reader), rig.names)
-            for topic, msgtype in plan.unknown.items():
-                stats.warn(f"{bag}: topic {topic} ({msgtype}) is not a pipeline input; ignored")
-            for topic, cam in plan.superseded.items():
-                stats.warn(
-                    f"{bag}: {topic} ignored: camera {cam} has images, which are re-detected"
-                )
-            cameras_fed = sorted(
-                set(plan.images.values()) | set(plan.detections.values()), key=rig.names.index
-            )
-            unfed = [c for c in rig.names if c not in cameras_fed]
-            if unfed:
-                stats.warn(
-                    f"{bag}: no images or detections for calibrated camera(s) {', '.join(unfed)}"
-                )
-            out_topics = [(f"/{c}/detections", CLOUD_TYPE) for c in cameras_fed] + list(
-                OUTPUT_TOPICS.items()
-            )
-            outputs = _Outputs(out_dir, write_bag, out_topics)
-            lanes = DetectionLanes(
-                rig, list(plan.images.values()), params[DETECTOR_NODE], workers, executor
-            )
-            total = _message_count(reader, plan.read_topics)
-            show = (
-                progress
-                if progress is not None
-                else bool(getattr(stream, "isatty", lambda: False)())
-            )
-
-            def emit(frame_result: FrameResult) -> None:
-                nonlocal last_diag
-                if frame_result.problem is not None:
-                    counter = (
-                        stats.size_mismatch
-                        if frame_result.problem == "size"
-                        else stats.decode_failed
-                    )
-                    if counter[frame_result.camera] == 0:
-                        stats.warn(
-                            f"{frame_result.message} (camera {frame_result.camera}; frames skipped and counted)"
-                        )
-                    counter[frame_result.camera] += 1
-                    return
-                stats.stages["decode"].add(frame_result.decode_s)
-                stats.stages["detect"].add(frame_result.detect_s)
-                frame = DetectionFrame(
-                    frame_result.camera, frame_result.stamp, frame_result.detections
-                )
-                if outputs.bag is not None and math.isinf(last_diag):
-                    # Static transforms once, at the first data stamp (a stamp of 0
-                    # would make `ros2 bag play` wait decades before the data).
-                    tfs = list(messages.static_transforms(rig, frame.stamp, types))
-                    outputs.write("/tf_static", messages.tf_message(tfs, types), frame.stamp)
-                stats.frames[frame.camera] += 1
-                stats.detections += len(frame)
-                t0 = time.perf_counter()
-                outputs.detections.write(frame)
-                if outputs.bag is not None:
-                    outputs.write(
-                        f"/{frame.camera}/detections",
-                        messages.detections_to_msg(frame, f"{frame.camera}_optical", types),
-                        frame.stamp,
-                    )
-                t1 = time.perf_counter()
-                stats.stages["write"].add(t1 - t0)
-                obs_list = associator.push(frame)
-                stats.stages["associate"].add(time.perf_counter() - t1)
-                for obs in obs_list:
-                    handle_observations(obs)
-                if outputs.bag is not None and frame.stamp - last_diag >= 1.0:
-                    last_diag = frame.stamp
-                    write_diagnostics(frame.stamp)
-
-            def handle_observations(obs: Observations) -> None:
-                stats.observations += 1
-                stats.groups += obs.n_groups
-                t0 = time.perf_counter()
-                tracks = tracker.push(obs)
-                t1 = time.perf_counter()
-                stats.stages["track"].add(t1 - t0)
-                confirmed = tracks.confirmed()
-                # What the associator node does with /uav/tracks: predictions for ghost resolution.
-                associator.set_predictions(
-                    tracks.stamp, np.array([t.position for t in confirmed]).reshape(-1, 3)
-                )
-                target = selector.select(tracks)
-                stats.track_sets += 1
-                stats.track_ids.update(t.track_id for t in confirmed)
-                stats.track_rows += len(confirmed)
-                track_rows.extend(
-                    (t.stamp, t.track_id, *t.position, *t.velocity, t.sigma) for t in confirmed
-                )
-                t2 = time.perf_counter()
-                outputs.tracks.write(tracks)
-                if outputs.bag is not None:
-                    outputs.write(
-                        "/uav/observations", messages.observations_to_msg(obs, types), obs.stamp
-                    )
-                    outputs.write(
-                        "/uav/tracks", messages.tracks_to_msg(tracks, types), tracks.stamp
-                    )
-                    outputs.write(
-                        "/uav/markers", messages.markers_to_msg(tracks, types), tracks.stamp
-                    )
-                    if target is not None:
-                        stats.poses += 1
-                        outputs.write(
-                            "/uav/pose", messages.pose_to_msg(target, types), target.stamp
-                        )
-                        outputs.write(
-                            "/uav/pose_cov", messages.pose_cov_to_msg(target, types), target.stamp
-                        )
-                        outputs.write(
-                            "/uav/odom", messages.odometry_to_msg(target, types), target.stamp
-                        )
-                elif target is not None:
-                    stats.poses += 1
-                stats.stages["write"].add(time.perf_counter() - t2)
-
-            def write_diagnostics(stamp: float) -> None:
-                statuses = _diagnostic_statuses(stats, rig.names, plan)
-                outputs.write(
-                    "/diagnostics", messages.diagnostics_to_msg(statuses, stamp, types), stamp
-                )
-
-            with Progress(
-                "replay", total=total, unit="msg", stream=stream, force=bool(show)
-            ) as bar:
-                bar.live = bool(show)
-                t_read = time.perf_counter()
-                for m in reader.messages(plan.read_topics):
-                    now = time.perf_counter()
-                    stats.stages["read"].add(now - t_read)
-                    stats.messages[m.topic] += 1
-                    if m.topic in plan.images:
-                        cam = plan.images[m.topic]
-                        stamp = messages.stamp_from_msg(m.msg.header.stamp)
-                        stats.stamp(stamp)
-                        for fr in lanes.submit(cam, stamp, m.msg):
-                            emit(fr)
-                    elif m.topic in plan.detections:
-                        frame = messages.detections_from_msg(m.msg, plan.detections[m.topic])
-                        stats.stamp(frame.stamp)
-                        lanes.put(FrameResult(frame.camera, frame.stamp, frame.detections))
-                    elif m.topic == plan.truth:
-                        ts = messages.tracks_from_msg(m.msg)
-                        truth_rows.extend(
-                            (ts.stamp, t.track_id, *t.position, *t.velocity) for t in ts.tracks
-                        )
-                        stats.truth_rows += len(ts)
-                    for fr in lanes.ready():
-                        emit(fr)
-                    bar.update(1, sim_time=stats.last_stamp)
-                    t_read = time.perf_counter()
-                for fr in lanes.drain():
-                    emit(fr)
-                t1 = time.perf_counter()
-                final = associator.flush()
-                stats.stages["associate"].add(time.perf_counter() - t1)
-                for obs in final:
-                    handle_observations(obs)
-                if outputs.bag is not None and stats.last_stamp is not None:
-                    write_diagnostics(stats.last_stamp)
-            stats.undeserializable = _reader_skipped(reader)
-            if stats.undeserializable:
-                stats.warn(
-                    f"{bag}: {stats.undeserializable} message(s) could not be deserialised; skipped"
-                )
-    except BaseException as exc:
-        error = exc
-    finally:
-        if lanes is not None:
-            lanes.close()
-        problems = outputs.close() if outputs is not None else []
-        for p in problems:
-            stats.warn(p)
-        stats.wall_s = time.perf_counter() - t_start
-
     report = {
-        "status": "ok" if error is None else "failed",
-        "error": None if error is None else _one_line(error),
+        "status": "ok" if run.error is None else "failed",
+        "error": None if run.error is None else _one_line(run.error),
         "bag": str(bag),
         "calib": str(calib),
         "cameras": list(rig.names),
-        "workers": lanes.workers if lanes is not None else workers,
-        "executor": lanes.executor if lanes is not None else executor,
+        "inputs": {
+            "images": dict(plan.images),
+            "detections": dict(plan.detections),
+            "truth": plan.truth,
+        },
+        "workers": run.workers,
+        "executor": run.executor,
     }
-    report.update(stats.to_dict())
-    result = ReplayResult(out_dir, report, files=dict(outputs.files) if outputs is not None else {})
-    if error is None or isinstance(error, UserError):
-        _evaluate_into(result, truth_rows, track_rows, truth_csv, plots, stats)
-    report["warnings"] = list(stats.warnings)
+    report.update(run.stats.to_dict())
+    result = ReplayResult(out_dir, report, files=dict(run.files))
+    if run.error is None or isinstance(run.error, UserError):
+        _evaluate_into(result, run.truth_rows, run.track_rows, truth_csv, plots, run.stats)
+    report["warnings"] = list(run.stats.warnings)
     _write_report(out_dir / "report.json", report)
     result.files["report"] = out_dir / "report.json"
-    if error is not None:
-        if isinstance(error, UserError):
-            raise ReplayError(f"{_one_line(error)} (partial outputs in {out_dir})") from error
-        raise error
+    if run.error is not None:
+        if isinstance(run.error, UserError):
+            raise ReplayError(
+                f"{_one_line(run.error)} (partial outputs in {out_dir})"
+            ) from run.error
+        raise run.error
     return result
+
+
+class _ReplayRun:
+    """One replay: the stage objects, the outputs and the counters (see :func:`replay`)."""
+
+    def __init__(
+        self, bag: Path, rig, params, plan: TopicPlan, topics: Mapping[str, Any], stream
+    ) -> None:
+        from . import messages
+        from .association import AssociatorStage
+        from .selection import SelectionParams, TargetSelector
+        from .tracking import TrackerStage
+
+        self.bag = bag
+        self.rig = rig
+        self.params = params
+        self.plan = plan
+        self.stream = stream
+        self.msg = messages
+        self.types = messages.rosbags_types()
+        self.stats = ReplayStats()
+        self.associator = AssociatorStage(
+            rig, _stage_settings(AssociatorStage, params[ASSOCIATOR_NODE], ASSOCIATOR_NODE)
+        )
+        self.tracker = TrackerStage(
+            rig, _stage_settings(TrackerStage, params[TRACKER_NODE], TRACKER_NODE)
+        )
+        selection = params[TRACKER_NODE].get("selection")
+        self.selector = TargetSelector(
+            config_mod.from_parameters(SelectionParams, selection, "tracker.selection")
+            if selection
+            else None
+        )
+        self.truth_rows: list[tuple] = []
+        self.track_rows: list[tuple] = []
+        self.error: BaseException | None = None
+        self.outputs: _Outputs | None = None
+        self.files: dict[str, Path] = {}
+        self.workers = 0
+        self.executor = ""
+        self._last_diag = -math.inf
+        self._tf_written = False
+        for topic, msgtype in plan.unknown.items():
+            self.stats.unknown_topics[topic] = _count_of(topics.get(topic))
+            self.stats.warn(f"{bag}: topic {topic} ({msgtype}) is not a pipeline input; ignored")
+        for topic, cam in plan.superseded.items():
+            self.stats.superseded_detections[topic] = _count_of(topics.get(topic))
+            self.stats.warn(
+                f"{bag}: {topic} ignored: camera {cam} has images, which are re-detected"
+            )
+        self.cameras_fed = [
+            c for c in rig.names if c in set(plan.images.values()) | set(plan.detections.values())
+        ]
+        unfed = [c for c in rig.names if c not in self.cameras_fed]
+        if unfed:
+            self.stats.warn(
+                f"{bag}: no images or detections for calibrated camera(s) {', '.join(unfed)}"
+            )
+
+    # ------------------------------------------------------------------ driver
+
+    def execute(
+        self, out_dir: Path, workers: int, executor: str, write_bag: bool, progress: bool | None
+    ) -> None:
+        """Stream the bag through the stages; never raises (the error is kept in ``self.error``)."""
+        from .bagio import BagReader
+
+        t_start = time.perf_counter()
+        lanes: DetectionLanes | None = None
+        self.workers, self.executor = workers, executor
+        try:
+            out_topics = [(f"/{c}/detections", CLOUD_TYPE) for c in self.cameras_fed]
+            self.outputs = _Outputs(out_dir, write_bag, out_topics + list(OUTPUT_TOPICS.items()))
+            self.files = self.outputs.files
+            lanes = DetectionLanes(
+                self.rig,
+                list(self.plan.images.values()),
+                self.params[DETECTOR_NODE],
+                workers,
+                executor,
+            )
+            self.workers, self.executor = lanes.workers, lanes.executor
+            with BagReader(self.bag, self.plan.read_topics) as reader:
+                show = (
+                    progress
+                    if progress is not None
+                    else bool(getattr(self.stream, "isatty", lambda: False)())
+                )
+                try:
+                    self._stream(reader, lanes, show)
+                finally:
+                    self.stats.undeserializable = reader.stats.skipped
+                    if reader.stats.skipped:
+                        self.stats.warn(
+                            f"{self.bag}: {reader.stats.skipped} message(s) did not deserialize and were "
+                            f"skipped (first: {reader.stats.warnings[0] if reader.stats.warnings else '?'})"
+                        )
+        except BaseException as exc:  # noqa: BLE001 - kept, outputs closed, re-raised by replay()
+            self.error = exc
+        finally:
+            if lanes is not None:
+                lanes.close()
+            for problem in self.outputs.close() if self.outputs is not None else []:
+                self.stats.warn(problem)
+            self.stats.wall_s = time.perf_counter() - t_start
+
+    def _stream(self, reader, lanes: DetectionLanes, show: bool) -> None:
+        plan, stats, msg = self.plan, self.stats, self.msg
+        read = stats.stages["read"]
+        with Progress(
+            "replay", total=reader.message_count, unit="msg", stream=self.stream, force=show
+        ) as bar:
+            bar.live = show
+            t_read = time.perf_counter()
+            for m in reader.messages():
+                read.add(time.perf_counter() - t_read)
+                stats.messages[m.topic] += 1
+                if m.topic in plan.images:
+                    stamp = msg.stamp_from_msg(m.msg.header.stamp)
+                    stats.stamp(stamp)
+                    for fr in lanes.submit(plan.images[m.topic], stamp, m.msg):
+                        self._frame(fr)
+                elif m.topic in plan.detections:
+                    frame = msg.detections_from_msg(m.msg, plan.detections[m.topic])
+                    stats.stamp(frame.stamp)
+                    lanes.put(FrameResult(frame.camera, frame.stamp, frame.detections))
+                elif m.topic == plan.truth:
+                    ts = msg.tracks_from_msg(m.msg, TRUTH_TOPIC)
+                    self.truth_rows.extend(
+                        (ts.stamp, t.track_id, *t.position, *t.velocity) for t in ts.tracks
+                    )
+                    stats.truth_rows += len(ts)
+                for fr in lanes.ready():
+                    self._frame(fr)
+                bar.update(1, sim_time=stats.last_stamp)
+                t_read = time.perf_counter()
+            for fr in lanes.drain():
+                self._frame(fr)
+            t0 = time.perf_counter()
+            final = self.associator.flush()
+            stats.stages["associate"].add(time.perf_counter() - t0)
+            for obs in final:
+                self._observations(obs)
+            if stats.last_stamp is not None:
+                self._diagnostics(stats.last_stamp)
+
+    # ------------------------------------------------------------------ stages
+
+    def _frame(self, result: FrameResult) -> None:
+        """One camera frame (detected, or dropped) into the associator and the outputs."""
+        stats, out = self.stats, self.outputs
+        if result.problem is not None:
+            counter = stats.size_mismatch if result.problem == "size" else stats.decode_failed
+            if counter[result.camera] == 0:
+                stats.warn(
+                    f"{result.message} (camera {result.camera}; such frames are skipped and counted)"
+                )
+            counter[result.camera] += 1
+            return
+        stats.stages["decode"].add(result.decode_s)
+        stats.stages["detect"].add(result.detect_s)
+        frame = DetectionFrame(result.camera, result.stamp, result.detections)
+        stats.frames[frame.camera] += 1
+        stats.detections += len(frame)
+        t0 = time.perf_counter()
+        if out.bag is not None and not self._tf_written:
+            # Static transforms once, at the first data stamp (a stamp of 0 would
+            # make `ros2 bag play` wait decades before the data starts).
+            self._tf_written = True
+            tfs = self.msg.static_transforms(self.rig, frame.stamp, self.types)
+            out.write("/tf_static", self.msg.tf_message(tfs, self.types), frame.stamp)
+        out.detections.write(frame)
+        if out.bag is not None:
+            det_msg = self.msg.detections_to_msg(frame, f"{frame.camera}_optical", self.types)
+            out.write(f"/{frame.camera}/detections", det_msg, frame.stamp)
+        t1 = time.perf_counter()
+        stats.stages["write"].add(t1 - t0)
+        observations = self.associator.push(frame)
+        stats.stages["associate"].add(time.perf_counter() - t1)
+        for obs in observations:
+            self._observations(obs)
+        if frame.stamp - self._last_diag >= 1.0:
+            self._diagnostics(frame.stamp)
+
+    def _observations(self, obs: Observations) -> None:
+        """One frame set's groups through the tracker, target selection and the outputs."""
+        stats, out, msg, types = self.stats, self.outputs, self.msg, self.types
+        stats.observations += 1
+        stats.groups += obs.n_groups
+        t0 = time.perf_counter()
+        tracks = self.tracker.push(obs)
+        confirmed = tracks.confirmed()
+        # What the associator node does with /uav/tracks: predictions for ghost resolution.
+        self.associator.set_predictions(
+            tracks.stamp, np.array([t.position for t in confirmed]).reshape(-1, 3)
+        )
+        target = self.selector.select(tracks)
+        t1 = time.perf_counter()
+        stats.stages["track"].add(t1 - t0)
+        stats.track_sets += 1
+        stats.track_ids.update(t.track_id for t in confirmed)
+        stats.track_rows += len(confirmed)
+        self.track_rows.extend(
+            (t.stamp, t.track_id, *t.position, *t.velocity, t.sigma) for t in confirmed
+        )
+        out.tracks.write(tracks)
+        if target is not None:
+            stats.poses += 1
+        if out.bag is not None:
+            out.write("/uav/observations", msg.observations_to_msg(obs, types), obs.stamp)
+            out.write("/uav/tracks", msg.tracks_to_msg(tracks, types), tracks.stamp)
+            out.write("/uav/markers", msg.markers_to_msg(tracks, types), tracks.stamp)
+            if target is not None:
+                out.write("/uav/pose", msg.pose_to_msg(target, types), target.stamp)
+                out.write("/uav/pose_cov", msg.pose_cov_to_msg(target, types), target.stamp)
+                out.write("/uav/odom", msg.odometry_to_msg(target, types), target.stamp)
+        stats.stages["write"].add(time.perf_counter() - t1)
+
+    def _diagnostics(self, stamp: float) -> None:
+        self._last_diag = stamp
+        if self.outputs.bag is None:
+            return
+        statuses = _diagnostic_statuses(self.stats, self.rig.names)
+        self.outputs.write(
+            "/diagnostics", self.msg.diagnostics_to_msg(statuses, stamp, self.types), stamp
+        )
+
+
+def _count_of(info: Any) -> int:
+    return int(getattr(info, "count", 0) or 0)
 
 
 def _stage_settings(stage_cls: type, params: Mapping[str, Any], node: str) -> Any:
@@ -868,29 +902,7 @@ def _stage_settings(stage_cls: type, params: Mapping[str, Any], node: str) -> An
     return dict(params)
 
 
-def _message_count(reader, topics: Sequence[str]) -> int | None:
-    counts = getattr(reader, "message_counts", None)
-    if isinstance(counts, Mapping):
-        return int(sum(counts.get(t, 0) for t in topics))
-    return None
-
-
-def _reader_skipped(reader) -> int:
-    stats = getattr(reader, "stats", None)
-    if stats is None:
-        return 0
-    for name in ("skipped", "undeserializable", "failed"):
-        value = getattr(stats, name, None)
-        if isinstance(value, int):
-            return value
-        if isinstance(value, Mapping):
-            return int(sum(value.values()))
-    return 0
-
-
-def _diagnostic_statuses(
-    stats: ReplayStats, cameras: Sequence[str], plan: TopicPlan
-) -> list[dict[str, Any]]:
+def _diagnostic_statuses(stats: ReplayStats, cameras: Sequence[str]) -> list[dict[str, Any]]:
     out = []
     for cam in cameras:
         frames = stats.frames.get(cam, 0)

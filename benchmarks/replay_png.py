@@ -1,0 +1,119 @@
+"""Replay speed on PNG-compressed bags against plain ``cv2.imdecode`` of the same frames.
+
+A bag of ``sensor_msgs/CompressedImage`` (``mono8; png compressed``, what the
+simulator and ``image_transport`` write) is bound by PNG decoding. This prints,
+for the same frames, measured in this run:
+
+* decode-only baselines: ``cv2.imdecode(buf, IMREAD_GRAYSCALE)`` and
+  ``IMREAD_UNCHANGED`` in one thread, and ``IMREAD_UNCHANGED`` on a two-thread pool
+  (cv2 releases the GIL while decoding);
+* the full replay (decode + detection in the lanes, association, tracking,
+  outputs) with the thread and the process executor, as frames per second,
+  as a ratio to the single-thread decode baseline, and as real-time factor.
+
+    python benchmarks/replay_png.py [--seconds 5] [--width 1280 --height 1024]
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from replay_raw import CAMERAS, CHILD, FPS, make_bag, run_child  # noqa: E402
+
+
+def compressed_frames(bag: Path) -> list:
+    """The PNG payloads of every image message, as the uint8 arrays rosbags returns."""
+    from uav_camera_array.bagio import BagReader
+
+    out = []
+    with BagReader(bag) as reader:
+        for m in reader.messages():
+            if m.topic.endswith("/image_raw/compressed"):
+                out.append(m.msg.data)
+    return out
+
+
+def time_decode(bufs: list, flag: int, threads: int = 1) -> float:
+    """Seconds to decode every buffer (best of 2, to keep disk cache effects out)."""
+    best = float("inf")
+    for _ in range(2):
+        t = time.perf_counter()
+        if threads == 1:
+            for b in bufs:
+                cv2.imdecode(b, flag)
+        else:
+            with cf.ThreadPoolExecutor(threads) as pool:
+                list(pool.map(lambda b: cv2.imdecode(b, flag), bufs, chunksize=8))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--width", type=int, default=1280)
+    parser.add_argument("--height", type=int, default=1024)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--keep", type=Path, default=None, help="generate into / reuse this folder")
+    args = parser.parse_args()
+    root = args.keep or Path(tempfile.mkdtemp(prefix="bench_png_"))
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        if not (root / "bag" / "metadata.yaml").exists():
+            t = time.perf_counter()
+            make_bag(root, args.seconds, compressed=True, width=args.width, height=args.height)
+            print(
+                f"generated a PNG bag ({len(CAMERAS)} x {args.width}x{args.height} @ {FPS:g} fps, "
+                f"{args.seconds:g} s) in {time.perf_counter() - t:.1f} s"
+            )
+        bufs = compressed_frames(root / "bag")
+        n = len(bufs)
+        mean_kb = sum(b.size for b in bufs) / n / 1024
+        print(f"{n} PNG frames, mean {mean_kb:.0f} kB")
+        base = time_decode(bufs, cv2.IMREAD_GRAYSCALE)
+        unchanged = time_decode(bufs, cv2.IMREAD_UNCHANGED)
+        pooled = time_decode(bufs, cv2.IMREAD_UNCHANGED, threads=args.workers)
+        print(
+            f"baseline cv2.imdecode IMREAD_GRAYSCALE, 1 thread: {n / base:.0f} frames/s "
+            f"({1000 * base / n:.2f} ms/frame)"
+        )
+        print(
+            f"cv2.imdecode IMREAD_UNCHANGED, 1 thread: {n / unchanged:.0f} frames/s "
+            f"({base / unchanged:.2f}x baseline)"
+        )
+        print(
+            f"cv2.imdecode IMREAD_UNCHANGED, {args.workers} threads: {n / pooled:.0f} frames/s "
+            f"({base / pooled:.2f}x baseline)"
+        )
+        del bufs
+        for ex in ("thread", "process"):
+            res = run_child(
+                CHILD, root / "bag", root / "calib", root / f"out_{ex}", args.workers, ex
+            )
+            rep = res["report"]
+            fps = n / rep["wall_s"]
+            print(
+                f"replay executor={ex} workers={args.workers}: {fps:.0f} frames/s, "
+                f"{fps / (n / base):.2f}x the single-thread decode baseline, "
+                f"realtime factor {rep['realtime_factor']:.2f}x, peak RSS "
+                f"{(res['rss_self_kb'] + (res['rss_children_kb'] if ex == 'process' else 0)) / 1024:.0f} MB"
+            )
+            stages = ", ".join(f"{k} {v['wall_s']:.2f}s" for k, v in rep["stages"].items())
+            print(f"  stages: {stages}")
+    finally:
+        if args.keep is None:
+            shutil.rmtree(root, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

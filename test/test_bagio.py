@@ -1,0 +1,178 @@
+"""rosbag2 writing and streaming reading on real MCAP and sqlite3 bags."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from uav_camera_array import messages as M
+from uav_camera_array.bagio import BagError, BagReader, BagWriter, bag_info
+from uav_camera_array.types import DetectionFrame, Detections, TrackEstimate, TrackSet
+
+T = M.rosbags_types()
+
+
+def image(stamp: float, value: int = 7) -> object:
+    return M.compressed_image_to_msg(np.full((16, 20), value, np.uint8), stamp, "cam0_optical", T)
+
+
+def tracks(stamp: float) -> object:
+    est = TrackEstimate(stamp, 1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0), np.eye(6))
+    return M.tracks_to_msg(TrackSet(stamp, (est,)), T)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_written_messages_read_back_in_log_time_order(tmp_path, storage):
+    path = tmp_path / "bag"
+    with BagWriter(path, storage=storage) as bag:
+        bag.add_topic("/cam0/image_raw/compressed", "sensor_msgs/msg/CompressedImage")
+        # written out of order: the reader must still deliver by log time
+        for stamp in (0.3, 0.1, 0.2):
+            bag.write("/cam0/image_raw/compressed", image(stamp), stamp)
+        bag.write("/uav/tracks", tracks(0.15), 0.15)
+    with BagReader(path) as bag:
+        got = [(m.topic, m.stamp, m.log_time) for m in bag.messages()]
+        assert bag.stats.messages == 4 and bag.stats.skipped == 0
+    assert got == [
+        ("/cam0/image_raw/compressed", 0.1, 100_000_000),
+        ("/uav/tracks", 0.15, 150_000_000),
+        ("/cam0/image_raw/compressed", 0.2, 200_000_000),
+        ("/cam0/image_raw/compressed", 0.3, 300_000_000),
+    ]
+
+
+def test_reader_lists_topics_types_counts_and_duration(tmp_path):
+    path = tmp_path / "bag"
+    with BagWriter(path) as bag:
+        for i in range(5):
+            bag.write("/cam0/image_raw/compressed", image(1.0 + 0.5 * i), 1.0 + 0.5 * i)
+        bag.write("/uav/tracks", tracks(2.0), 2.0)
+    info = bag_info(path)
+    assert info["topics"] == {
+        "/cam0/image_raw/compressed": {"type": "sensor_msgs/msg/CompressedImage", "count": 5},
+        "/uav/tracks": {"type": "sensor_msgs/msg/PointCloud2", "count": 1},
+    }
+    assert info["duration"] == pytest.approx(2.0, abs=1e-9) and info["start"] == pytest.approx(1.0)
+
+
+def test_topic_selection_reads_only_those_and_reports_absent_ones(tmp_path):
+    path = tmp_path / "bag"
+    with BagWriter(path) as bag:
+        bag.write("/cam0/image_raw/compressed", image(1.0), 1.0)
+        bag.write("/uav/tracks", tracks(1.0), 1.0)
+    with BagReader(path, topics=["/uav/tracks", "/cam9/detections"]) as bag:
+        assert [m.topic for m in bag.messages()] == ["/uav/tracks"]
+        assert bag.missing_topics == ["/cam9/detections"]
+        assert bag.message_count == 1
+
+
+def test_header_stamp_not_log_time_is_the_message_stamp(tmp_path):
+    path = tmp_path / "bag"
+    with BagWriter(path) as bag:
+        bag.write(
+            "/cam0/image_raw/compressed", image(10.004), 10.02
+        )  # exposure earlier than receipt
+    with BagReader(path) as bag:
+        (m,) = bag.messages()
+        (r,) = bag.messages(raw=True)
+    assert m.stamp == pytest.approx(10.004, abs=1e-9) and m.log_time == 10_020_000_000
+    assert r.stamp == m.stamp and isinstance(r.msg, bytes | memoryview)
+
+
+def test_raw_messages_deserialize_later(tmp_path):
+    path = tmp_path / "bag"
+    frame = DetectionFrame("cam1", 3.0, Detections([[5.0, 6.0]], [2.0], [50.0]))
+    with BagWriter(path) as bag:
+        bag.write("/cam1/detections", M.detections_to_msg(frame, "cam1_optical", T), 3.0)
+    with BagReader(path) as bag:
+        (r,) = bag.messages(raw=True)
+        msg = bag.deserialize(r.msg, r.msgtype)
+    np.testing.assert_array_equal(M.detections_from_msg(msg, "cam1").uv, [[5.0, 6.0]])
+
+
+def test_message_that_does_not_deserialize_is_skipped_and_counted(tmp_path):
+    path = tmp_path / "bag"
+    with BagWriter(path) as bag:
+        bag.add_topic("/cam0/image_raw/compressed", "sensor_msgs/msg/CompressedImage")
+        bag.write("/cam0/image_raw/compressed", image(1.0), 1.0)
+        bag.write("/cam0/image_raw/compressed", b"\x00\x01\x00\x00\xff\xff", 2.0)  # truncated CDR
+        bag.write("/cam0/image_raw/compressed", image(3.0), 3.0)
+    with BagReader(path) as bag:
+        stamps = [m.stamp for m in bag.messages()]
+        assert stamps == [1.0, 3.0]
+        assert bag.stats.skipped == 1 and bag.stats.skipped_by_topic == {
+            "/cam0/image_raw/compressed": 1
+        }
+        assert "does not deserialize" in bag.stats.warnings[0]
+
+
+def test_bag_is_finalised_when_the_writing_code_raises(tmp_path):
+    path = tmp_path / "bag"
+    with pytest.raises(RuntimeError):
+        with BagWriter(path) as bag:
+            bag.write("/cam0/image_raw/compressed", image(1.0), 1.0)
+            bag.write("/cam0/image_raw/compressed", image(1.1), 1.1)
+            raise RuntimeError("renderer crashed")
+    with BagReader(path) as bag:
+        assert [m.stamp for m in bag.messages()] == [1.0, 1.1]
+
+
+def test_missing_bag_is_an_error_naming_the_path(tmp_path):
+    with pytest.raises(BagError, match="nothing_here: no such bag"):
+        BagReader(tmp_path / "nothing_here").open()
+
+
+def test_directory_without_metadata_is_not_a_bag(tmp_path):
+    with pytest.raises(BagError, match="no metadata.yaml"):
+        BagReader(tmp_path).open()
+
+
+def test_damaged_storage_file_is_an_error_naming_the_bag(tmp_path):
+    path = tmp_path / "bag"
+    with BagWriter(path) as bag:
+        for i in range(20):
+            bag.write("/cam0/image_raw/compressed", image(i * 0.1, i), i * 0.1)
+    mcap = path / "bag.mcap"
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:40] + b"\x5a" * (len(data) - 40))  # keep the magic, destroy the records
+    with pytest.raises(BagError, match=str(path)):
+        with BagReader(path) as bag:
+            list(bag.messages())
+
+
+def test_writer_refuses_to_overwrite(tmp_path):
+    with pytest.raises(BagError, match="exists already"):
+        BagWriter(tmp_path).open()
+
+
+def test_raw_bytes_need_an_added_topic(tmp_path):
+    with BagWriter(tmp_path / "bag") as bag:
+        with pytest.raises(BagError, match="/x was not added"):
+            bag.write("/x", b"\x00\x01\x00\x00", 1.0)
+
+
+def test_metadata_has_what_ros2_bag_info_and_play_read(tmp_path):
+    path = tmp_path / "bag"
+    with BagWriter(path) as bag:
+        bag.write("/cam0/image_raw/compressed", image(1.0), 1.0)
+        bag.write("/uav/tracks", tracks(1.5), 1.5)
+        bag.write("/tf_static", M.tf_message([], T), 1.0)
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9  # what Jazzy's rosbag2 writes and reads
+    assert meta["storage_identifier"] == "mcap"
+    assert meta["relative_file_paths"] == ["bag.mcap"] and (path / "bag.mcap").exists()
+    assert meta["message_count"] == 3
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == 1_000_000_000
+    assert meta["duration"]["nanoseconds"] == 500_000_000
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    for t in topics.values():
+        tm = t["topic_metadata"]
+        assert tm["serialization_format"] == "cdr" and tm["type_description_hash"].startswith(
+            "RIHS01_"
+        )
+        assert isinstance(tm["offered_qos_profiles"], list)  # v9: a list, not a YAML string
+    qos = {name: t["topic_metadata"]["offered_qos_profiles"][0] for name, t in topics.items()}
+    assert qos["/cam0/image_raw/compressed"]["reliability"] == "best_effort"  # sensor data
+    assert qos["/uav/tracks"]["reliability"] == "reliable"
+    assert qos["/tf_static"]["durability"] == "transient_local"  # latched for late joiners

@@ -1,0 +1,440 @@
+"""Message conversions, each checked through real CDR serialisation (Jazzy definitions)."""
+
+from __future__ import annotations
+
+import array
+
+import cv2
+import numpy as np
+import pytest
+
+from uav_camera_array import messages as M
+from uav_camera_array.camera import Intrinsics, Pose
+from uav_camera_array.types import DetectionFrame, Detections, Observations, TrackEstimate, TrackSet
+
+T = M.rosbags_types()
+
+
+def cdr(msg):
+    """What a subscriber or a bag reader gets back: serialise and deserialise."""
+    store = T.typestore
+    return store.deserialize_cdr(bytes(store.serialize_cdr(msg, msg.__msgtype__)), msg.__msgtype__)
+
+
+def track(tid=3, pos=(10.0, -4.0, 55.0), vel=(1.0, 2.0, -0.5), sigma=0.2, vsigma=0.3, stamp=12.25):
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.diag([sigma**2, 2 * sigma**2, 3 * sigma**2])
+    cov[0, 1] = cov[1, 0] = 0.5 * sigma**2
+    cov[3:, 3:] = np.eye(3) * vsigma**2
+    return TrackEstimate(stamp, tid, pos, vel, cov)
+
+
+# --------------------------------------------------------------------------- time
+
+
+@pytest.mark.parametrize(
+    "sec,nsec", [(0, 0), (1, 500_000_000), (12, 1), (1234, 999_999_999), (86_400, 123_456_789)]
+)
+def test_stamp_round_trip_is_exact_to_the_nanosecond(sec, nsec):
+    msg = T.new("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec)
+    back = cdr(M.stamp_to_msg(M.stamp_from_msg(msg), T))
+    assert (back.sec, back.nanosec) == (sec, nsec)
+
+
+def test_stamp_just_below_a_second_carries_into_sec():
+    msg = M.stamp_to_msg(4.9999999999, T)
+    assert (msg.sec, msg.nanosec) == (5, 0)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_stamp_rejects_negative_and_non_finite_times(bad):
+    with pytest.raises(M.MessageError, match="builtin_interfaces/Time"):
+        M.stamp_to_msg(bad, T)
+
+
+def test_header_stamp_is_read_through_a_header():
+    hdr = cdr(M.header_to_msg(3.25, "cam0_optical", T))
+    assert M.stamp_from_msg(hdr) == 3.25 and hdr.frame_id == "cam0_optical"
+    assert M.stamp_ns_from_msg(hdr) == 3_250_000_000
+
+
+# --------------------------------------------------------------------------- images
+
+
+def test_mono8_image_round_trips():
+    img = np.random.default_rng(1).integers(0, 256, (48, 64), dtype=np.uint8)
+    msg = cdr(M.image_to_msg(img, 1.5, "cam0_optical", T))
+    assert (msg.encoding, msg.step, msg.width, msg.height) == ("mono8", 64, 64, 48)
+    np.testing.assert_array_equal(M.image_from_msg(msg), img)
+
+
+def test_mono16_image_round_trips_little_endian():
+    img = np.random.default_rng(2).integers(0, 65536, (20, 30), dtype=np.uint16)
+    msg = cdr(M.image_to_msg(img, 1.5, "cam0_optical", T))
+    assert (msg.encoding, msg.step, msg.is_bigendian) == ("mono16", 60, 0)
+    out = M.image_from_msg(msg)
+    assert out.dtype == np.uint16
+    np.testing.assert_array_equal(out, img)
+
+
+def test_big_endian_mono16_with_padded_rows_decodes():
+    img = np.random.default_rng(3).integers(0, 65536, (10, 7), dtype=np.uint16)
+    step = 7 * 2 + 6  # 6 bytes of row padding
+    rows = np.full((10, step), 0xAB, dtype=np.uint8)
+    rows[:, :14] = img.astype(">u2").view(np.uint8).reshape(10, 14)
+    msg = T.new(
+        "sensor_msgs/msg/Image", header=M.header_to_msg(0.0, "c", T), height=10, width=7,
+        encoding="mono16", is_bigendian=1, step=step, data=T.uint8_array(rows),
+    )  # fmt: skip
+    np.testing.assert_array_equal(M.image_from_msg(cdr(msg)), img)
+
+
+@pytest.mark.parametrize(
+    "encoding,code", [("bgr8", cv2.COLOR_BGR2GRAY), ("rgb8", cv2.COLOR_RGB2GRAY)]
+)
+def test_colour_images_are_converted_to_grey(encoding, code):
+    colour = np.random.default_rng(4).integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    msg = T.new(
+        "sensor_msgs/msg/Image", header=M.header_to_msg(0.0, "c", T), height=12, width=16,
+        encoding=encoding, is_bigendian=0, step=48, data=T.uint8_array(colour),
+    )  # fmt: skip
+    np.testing.assert_array_equal(M.image_from_msg(cdr(msg)), cv2.cvtColor(colour, code))
+
+
+def test_unsupported_encoding_is_named():
+    msg = T.new(
+        "sensor_msgs/msg/Image",
+        height=1,
+        width=1,
+        encoding="32FC1",
+        step=4,
+        data=T.uint8_array(bytes(4)),
+    )
+    with pytest.raises(M.MessageError, match="32FC1"):
+        M.image_from_msg(msg)
+
+
+def test_image_data_shorter_than_step_times_height_is_an_error():
+    msg = T.new(
+        "sensor_msgs/msg/Image",
+        height=4,
+        width=4,
+        encoding="mono8",
+        step=4,
+        data=T.uint8_array(bytes(15)),
+    )
+    with pytest.raises(M.MessageError, match="step\\*height"):
+        M.image_from_msg(msg)
+
+
+@pytest.mark.parametrize(
+    "dtype,fmt", [(np.uint8, "mono8; png compressed"), (np.uint16, "mono16; png compressed")]
+)
+def test_png_compressed_image_round_trips_losslessly(dtype, fmt):
+    img = np.random.default_rng(5).integers(0, np.iinfo(dtype).max, (40, 50), dtype=dtype)
+    msg = cdr(M.compressed_image_to_msg(img, 2.0, "cam1_optical", T))
+    assert msg.format == fmt
+    assert bytes(msg.data[:8]) == b"\x89PNG\r\n\x1a\n"
+    out = M.image_from_msg(msg)
+    assert out.dtype == dtype
+    np.testing.assert_array_equal(out, img)
+
+
+def test_colour_compressed_image_decodes_to_grey():
+    colour = np.random.default_rng(6).integers(0, 256, (10, 10, 3), dtype=np.uint8)
+    ok, buf = cv2.imencode(".png", colour)
+    msg = T.new(
+        "sensor_msgs/msg/CompressedImage",
+        format="bgr8; png compressed bgr8",
+        data=T.uint8_array(buf),
+    )
+    np.testing.assert_array_equal(
+        M.image_from_msg(cdr(msg)), cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY)
+    )
+
+
+def test_undecodable_compressed_image_is_an_error():
+    msg = T.new(
+        "sensor_msgs/msg/CompressedImage", format="png", data=T.uint8_array(b"not a png at all")
+    )
+    with pytest.raises(M.MessageError, match="does not decode"):
+        M.image_from_msg(msg)
+
+
+# --------------------------------------------------------------------------- camera info
+
+
+@pytest.mark.parametrize(
+    "model,D",
+    [
+        ("plumb_bob", [-0.2, 0.05, 0.001, -0.002, 0.01]),
+        ("rational_polynomial", [0.1, -0.05, 0.001, 0.002, 0.003, 0.2, -0.01, 0.004]),
+        ("equidistant", [0.05, -0.01, 0.002, -0.0005]),
+    ],
+)
+def test_camera_info_round_trips_every_model(model, D):
+    intr = Intrinsics.create(1280, 1024, 900.0, 905.0, 640.5, 511.0, model=model, D=D, name="cam0")
+    msg = cdr(M.camera_info_to_msg(intr, 1.0, "cam0_optical", T))
+    assert msg.distortion_model == model
+    np.testing.assert_array_equal(np.asarray(msg.r).reshape(3, 3), np.eye(3))
+    np.testing.assert_array_equal(np.asarray(msg.p).reshape(3, 4)[:, :3], intr.K)
+    back = M.camera_info_from_msg(msg, name="cam0")
+    assert back == intr
+
+
+def test_camera_info_short_distortion_is_zero_padded():
+    msg = M.camera_info_to_msg(Intrinsics.create(640, 480, 500.0), 0.0, "c", T)
+    msg.d = T.float64_array([0.1, 0.2])
+    back = M.camera_info_from_msg(cdr(msg))
+    np.testing.assert_array_equal(back.D, [0.1, 0.2, 0.0, 0.0, 0.0])
+
+
+def test_uncalibrated_camera_info_is_rejected():
+    msg = T.new("sensor_msgs/msg/CameraInfo", width=640, height=480, distortion_model="plumb_bob")
+    with pytest.raises(M.MessageError, match="k: focal lengths"):
+        M.camera_info_from_msg(cdr(msg))
+
+
+def test_unknown_distortion_model_is_named():
+    msg = M.camera_info_to_msg(Intrinsics.create(640, 480, 500.0), 0.0, "c", T)
+    msg.distortion_model = "kannala_brandt"
+    with pytest.raises(M.MessageError, match="kannala_brandt"):
+        M.camera_info_from_msg(msg)
+
+
+# --------------------------------------------------------------------------- point clouds
+
+
+def test_detections_round_trip_with_contract_layout():
+    det = Detections([[10.25, 20.5], [639.75, 0.125]], [4.0, 9.0], [120.0, 33.5])
+    msg = cdr(M.detections_to_msg(DetectionFrame("cam2", 7.5, det), "cam2_optical", T))
+    assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [
+        ("u", 0, 7, 1), ("v", 4, 7, 1), ("area", 8, 7, 1), ("intensity", 12, 7, 1)
+    ]  # fmt: skip
+    assert (msg.point_step, msg.row_step, msg.height, msg.width, msg.is_dense) == (
+        16,
+        32,
+        1,
+        2,
+        True,
+    )
+    back = M.detections_from_msg(msg, "cam2")
+    assert back.camera == "cam2" and back.stamp == 7.5
+    np.testing.assert_array_equal(back.uv, det.uv)  # these values are exact in float32
+    np.testing.assert_array_equal(back.detections.area, det.area)
+    np.testing.assert_array_equal(back.detections.intensity, det.intensity)
+
+
+def test_empty_detections_round_trip():
+    msg = cdr(M.detections_to_msg(DetectionFrame("cam0", 1.0), "cam0_optical", T))
+    assert msg.width == 0 and len(M.detections_from_msg(msg, "cam0")) == 0
+
+
+def test_pointcloud_decoding_honours_offsets_padding_types_and_row_step():
+    # A foreign layout: float64 v first, padding, an extra field, float32 u, row padding.
+    dt = np.dtype(
+        {
+            "names": ["v", "ring", "u"],
+            "formats": ["<f8", "<u2", "<f4"],
+            "offsets": [0, 8, 12],
+            "itemsize": 20,
+        }
+    )
+    pts = np.zeros(6, dt)
+    pts["u"] = np.arange(6) + 0.5
+    pts["v"] = np.arange(6) * 2.0 + 0.25
+    rows = np.zeros((2, 3 * 20 + 4), np.uint8)  # 2 rows of 3 points, 4 padding bytes per row
+    rows[:, :60] = pts.view(np.uint8).reshape(2, 60)
+    fields = [
+        T.new("sensor_msgs/msg/PointField", name="v", offset=0, datatype=8, count=1),
+        T.new("sensor_msgs/msg/PointField", name="ring", offset=8, datatype=4, count=1),
+        T.new("sensor_msgs/msg/PointField", name="u", offset=12, datatype=7, count=1),
+    ]
+    msg = T.new(
+        "sensor_msgs/msg/PointCloud2", header=M.header_to_msg(1.0, "cam0_optical", T), height=2, width=3,
+        fields=fields, is_bigendian=False, point_step=20, row_step=64, data=T.uint8_array(rows), is_dense=True,
+    )  # fmt: skip
+    frame = M.detections_from_msg(cdr(msg), "cam0")
+    np.testing.assert_array_equal(frame.uv[:, 0], pts["u"])
+    np.testing.assert_array_equal(frame.uv[:, 1], pts["v"])
+    np.testing.assert_array_equal(frame.detections.area, np.ones(6))  # absent -> default
+
+
+def test_big_endian_pointcloud_decodes():
+    msg = M.detections_to_msg(
+        DetectionFrame("c", 0.0, Detections([[1.5, 2.5]], [3.0], [4.0])), "c", T
+    )
+    msg.data = T.uint8_array(np.array([[1.5, 2.5, 3.0, 4.0]], ">f4"))
+    msg.is_bigendian = True
+    np.testing.assert_array_equal(M.detections_from_msg(cdr(msg), "c").uv, [[1.5, 2.5]])
+
+
+def test_missing_pointcloud_field_is_named():
+    obs = Observations(1.0, [0], [1], [[1.0, 2.0]])
+    msg = M.observations_to_msg(obs, T)
+    msg.fields = [f for f in msg.fields if f.name != "camera"]
+    with pytest.raises(M.MessageError, match="/uav/observations: no field 'camera'"):
+        M.observations_from_msg(msg)
+
+
+def test_observations_round_trip():
+    obs = Observations(3.5, [0, 0, 1, 1, 1], [0, 2, 0, 1, 3], np.arange(10.0).reshape(5, 2) + 0.5)
+    back = M.observations_from_msg(cdr(M.observations_to_msg(obs, T)))
+    assert back.stamp == 3.5
+    np.testing.assert_array_equal(back.group, obs.group)
+    np.testing.assert_array_equal(back.camera, obs.camera)
+    np.testing.assert_array_equal(back.uv, obs.uv)
+
+
+def test_tracks_round_trip_keeps_position_velocity_sigma_and_id():
+    a, b = track(3), track(17, pos=(-120.0, 300.0, 80.0), sigma=1.0)
+    tentative = TrackEstimate(12.25, 99, (0, 0, 0), (0, 0, 0), np.eye(6), confirmed=False)
+    msg = cdr(M.tracks_to_msg(TrackSet(12.25, (a, b, tentative)), T))
+    assert [f.name for f in msg.fields] == list(M.TRACK_FIELDS) and msg.header.frame_id == "map"
+    back = M.tracks_from_msg(msg)
+    assert [t.track_id for t in back.tracks] == [3, 17]  # tentative left out
+    for got, want in zip(back.tracks, (a, b)):
+        # float32 keeps ~7 significant digits: 1e-7 relative of a few hundred metres
+        np.testing.assert_allclose(got.position, want.position, rtol=1e-7, atol=1e-5)
+        np.testing.assert_allclose(got.velocity, want.velocity, rtol=1e-7, atol=1e-6)
+        assert got.sigma == pytest.approx(want.sigma, rel=1e-6)
+
+
+# --------------------------------------------------------------------------- poses
+
+
+def test_pose_has_track_position_and_identity_orientation():
+    msg = cdr(M.pose_to_msg(track(), T))
+    p, q = msg.pose.position, msg.pose.orientation
+    assert (p.x, p.y, p.z) == (10.0, -4.0, 55.0) and (q.x, q.y, q.z, q.w) == (0, 0, 0, 1)
+    assert msg.header.frame_id == "map" and M.stamp_from_msg(msg.header) == 12.25
+
+
+def test_pose_covariance_is_row_major_with_unknown_orientation():
+    t = track()
+    cov = np.asarray(cdr(M.pose_cov_to_msg(t, T)).pose.covariance).reshape(6, 6)
+    np.testing.assert_array_equal(cov[:3, :3], t.covariance[:3, :3])
+    np.testing.assert_array_equal(cov[3:, 3:], np.eye(3) * M.UNKNOWN_VARIANCE)
+    np.testing.assert_array_equal(cov[:3, 3:], 0)
+
+
+def test_odometry_round_trips_to_a_track_estimate():
+    t = track()
+    msg = cdr(M.odometry_to_msg(t, T, child_frame_id="uav"))
+    assert msg.child_frame_id == "uav"
+    v = msg.twist.twist.linear
+    assert (v.x, v.y, v.z) == (1.0, 2.0, -0.5)
+    back = M.odometry_from_msg(msg, track_id=3)
+    np.testing.assert_array_equal(back.position, t.position)
+    np.testing.assert_array_equal(back.velocity, t.velocity)
+    np.testing.assert_array_equal(back.covariance, t.covariance)
+    assert back.stamp == t.stamp and back.track_id == 3
+
+
+# --------------------------------------------------------------------------- markers, diagnostics, tf
+
+
+def test_markers_start_with_deleteall_then_sphere_text_arrow_per_track():
+    ts = TrackSet(5.0, (track(1), track(2, pos=(0.0, 0.0, 30.0))))
+    msg = cdr(M.markers_to_msg(ts, T))
+    assert msg.markers[0].action == 3  # DELETEALL
+    body = msg.markers[1:]
+    assert [(m.ns, m.id, m.type) for m in body] == [
+        ("tracks", 1, 2), ("track_ids", 1, 9), ("velocity", 1, 0),
+        ("tracks", 2, 2), ("track_ids", 2, 9), ("velocity", 2, 0),
+    ]  # fmt: skip
+    arrow = body[2]
+    tail, tip = arrow.points
+    assert (tip.x - tail.x, tip.y - tail.y, tip.z - tail.z) == (1.0, 2.0, -0.5)  # 1 s of velocity
+    assert body[1].text == "1"
+
+
+def test_markers_of_no_tracks_only_clear_the_display():
+    msg = cdr(M.markers_to_msg(TrackSet(1.0), T))
+    assert len(msg.markers) == 1 and msg.markers[0].action == 3
+
+
+def test_diagnostics_round_trip_levels_and_values():
+    statuses = [
+        {
+            "name": "detector: cam0",
+            "level": "WARN",
+            "message": "slow",
+            "hardware_id": "cam0",
+            "values": {"fps": 29.5},
+        },
+        {"name": "tracker", "level": 0, "values": {"tracks": 2}},
+    ]
+    back = M.diagnostics_from_msg(cdr(M.diagnostics_to_msg(statuses, 4.0, T)))
+    assert back[0] == {"name": "detector: cam0", "level": 1, "message": "slow", "hardware_id": "cam0",
+                       "values": {"fps": "29.5"}}  # fmt: skip
+    assert back[1]["level"] == 0 and back[1]["values"] == {"tracks": "2"}
+
+
+def test_diagnostics_bad_level_is_named():
+    with pytest.raises(M.MessageError, match="'tracker': level 'LOUD'"):
+        M.diagnostics_to_msg([{"name": "tracker", "level": "LOUD"}], 0.0, T)
+
+
+class _Rig:
+    def __init__(self, cams):
+        self._cams = cams
+        self.names = list(cams)
+
+    def __getitem__(self, name):
+        return self._cams[name]
+
+
+class _Cam:
+    def __init__(self, pose):
+        self.pose = pose
+
+
+def test_static_transforms_put_each_optical_frame_where_the_camera_is():
+    pose = Pose.look_at(np.array([10.0, -5.0, 1.5]), np.array([10.0, 200.0, 40.0]))
+    rig = _Rig({"cam0": _Cam(pose)})
+    (tf,) = [cdr(m) for m in M.static_transforms(rig, 0.0, T)]
+    assert (tf.header.frame_id, tf.child_frame_id) == ("map", "cam0_optical")
+    tr, q = tf.transform.translation, tf.transform.rotation
+    assert (tr.x, tr.y, tr.z) == (10.0, -5.0, 1.5)
+    back = Pose.from_quaternion((tr.x, tr.y, tr.z), (q.x, q.y, q.z, q.w))
+    # tf semantics: R maps optical axes into the world; optical z points at the target
+    np.testing.assert_allclose(back.rotation, pose.rotation, atol=1e-12)
+    msg = cdr(M.tf_message([tf], T))
+    assert msg.transforms[0].child_frame_id == "cam0_optical"
+
+
+# --------------------------------------------------------------------------- bindings
+
+
+def test_rosbags_types_fill_unspecified_fields_with_ros_defaults():
+    msg = T.new("sensor_msgs/msg/CameraInfo")
+    assert msg.width == 0 and msg.distortion_model == "" and np.asarray(msg.k).shape == (9,)
+    cdr(msg)  # a defaulted message is serialisable
+
+
+def test_rosbags_types_reject_unknown_types_and_fields():
+    with pytest.raises(M.MessageError, match="no field colour"):
+        T.new("std_msgs/msg/ColorRGBA", colour=1)
+    with pytest.raises(M.MessageError, match="foo_msgs/msg/Bar"):
+        T.new("foo_msgs/msg/Bar")
+
+
+def test_rclpy_types_convert_arrays_the_way_rclpy_setters_take_them():
+    R = M.rclpy_types()
+    data = R.uint8_array(np.arange(5, dtype=np.uint8))
+    assert isinstance(data, array.array) and data.typecode == "B" and list(data) == [0, 1, 2, 3, 4]
+    assert R.byte(2) == b"\x02"
+    k = R.float64_array(np.eye(3))
+    assert k == [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0] and all(type(x) is float for x in k)
+
+
+def test_rclpy_types_without_ros_name_the_missing_package():
+    # rclpy is absent on this machine; on a ROS machine the import succeeds
+    try:
+        import sensor_msgs.msg  # noqa: F401
+    except ImportError:
+        with pytest.raises(M.MessageError, match="sensor_msgs/msg/Image: cannot import"):
+            M.rclpy_types().new("sensor_msgs/msg/Image")
+    else:
+        assert M.rclpy_types().new("sensor_msgs/msg/Image").encoding == ""

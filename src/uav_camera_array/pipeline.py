@@ -495,16 +495,6 @@ def stage_parameters(config_paths: Sequence[str | Path] | None) -> dict[str, dic
     }
 
 
-def _bag_topics(reader) -> dict[str, str]:
-    topics = reader.topics
-    if isinstance(topics, Mapping):
-        return {
-            str(k): str(v if isinstance(v, str) else getattr(v, "msgtype", v))
-            for k, v in topics.items()
-        }
-    return {str(t.name if hasattr(t, "name") else t.topic): str(t.msgtype) for t in topics}
-
-
 def find_truth(bag: Path) -> Path | None:
     """A ``truth.csv`` in the bag folder or beside the bag, if there is one."""
     bag = Path(bag)
@@ -618,15 +608,15 @@ def replay(
     if truth_csv is not None and not truth_csv.is_file():
         raise ReplayError(f"{truth_csv}: no such ground-truth file (--truth)")
     with BagReader(bag) as probe:
-        topics = _bag_topics(probe)
-    plan = plan_topics(topics, rig.names)
+        infos = probe.topics
+    plan = plan_topics({t: i.msgtype for t, i in infos.items()}, rig.names)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ReplayError(
             f"{out_dir}: cannot create the output folder: {exc.strerror or exc}"
         ) from exc
-    run = _ReplayRun(bag, rig, params, plan, topics, stream if stream is not None else sys.stderr)
+    run = _ReplayRun(bag, rig, params, plan, infos, stream if stream is not None else sys.stderr)
     run.execute(
         out_dir,
         workers=workers if workers is not None else (os.cpu_count() or 1),
@@ -856,7 +846,9 @@ class _ReplayRun:
         confirmed = tracks.confirmed()
         # What the associator node does with /uav/tracks: predictions for ghost resolution.
         self.associator.set_predictions(
-            tracks.stamp, np.array([t.position for t in confirmed]).reshape(-1, 3)
+            tracks.stamp,
+            np.array([t.position for t in confirmed]).reshape(-1, 3),
+            np.array([t.velocity for t in confirmed]).reshape(-1, 3),
         )
         target = self.selector.select(tracks)
         t1 = time.perf_counter()

@@ -1,0 +1,306 @@
+"""Offline replay (pipeline.replay): a recorded flight through the nodes' own stages.
+
+The bags here are small simulated recordings written with the package's own
+BagWriter and message conversions: three 320x240 pinhole cameras around a
+UAV circling 20 m up, its lamp a Gaussian spot (sigma 1.2 px, peak 150 DN) on
+read noise of 2.5 DN. Such a spot's centroid is good to ~0.05 px (Cramer-Rao
+bound ~ sigma_noise * sigma_spot / (peak * sqrt(2 pi) * ...)), far below the
+0.5 px quantisation of the free-running cameras' 2 ms offsets at the UAV's
+angular speed; 1 px at the 30 to 45 m ranges is 0.12 to 0.17 m with f = 260 px.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uav_camera_array import messages, pipeline
+from uav_camera_array.bagio import BagReader, BagWriter
+from uav_camera_array.calibration.io import Rig, save_rig
+from uav_camera_array.camera import Camera, Intrinsics, Pose
+from uav_camera_array.csvio import read_tracks
+from uav_camera_array.pipeline import ReplayError, replay
+from uav_camera_array.types import TrackEstimate, TrackSet
+
+WIDTH, HEIGHT, FOCAL = 320, 240, 260.0
+FPS = 20.0
+T0 = 1_700_000_000.0
+READ_NOISE = 2.5
+SPOT_SIGMA, SPOT_PEAK = 1.2, 150.0
+# 1 px at the farthest range (45 m) with f = 260 px; the tolerances below are in these units.
+PX_AT_RANGE = 45.0 / FOCAL
+
+
+def rig_of(width: int = WIDTH, height: int = HEIGHT) -> Rig:
+    corners = [(-25.0, -20.0), (25.0, -20.0), (0.0, 30.0)]
+    cams = []
+    for i, (x, y) in enumerate(corners):
+        name = f"cam{i}"
+        intr = Intrinsics.create(width, height, FOCAL, name=name)
+        cams.append(Camera(name, intr, Pose.look_at((x, y, 1.0), (0.0, 0.0, 20.0))))
+    return Rig(cams)
+
+
+def uav_at(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity (len(t), 3) of a UAV circling 8 m round (0, 0, 20) in 12 s."""
+    w = 2 * np.pi / 12.0
+    pos = np.stack([8 * np.cos(w * t), 8 * np.sin(w * t), 20 + 0.5 * np.sin(0.5 * w * t)], axis=-1)
+    vel = np.stack(
+        [-8 * w * np.sin(w * t), 8 * w * np.cos(w * t), 0.25 * w * np.cos(0.5 * w * t)], axis=-1
+    )
+    return pos, vel
+
+
+def render(rng: np.random.Generator, uv: np.ndarray, width: int, height: int) -> np.ndarray:
+    img = rng.normal(10.0, READ_NOISE, (height, width))
+    ys, xs = np.mgrid[0:height, 0:width]
+    for u, v in uv[np.isfinite(uv).all(axis=1)]:
+        img += SPOT_PEAK * np.exp(-((xs - u) ** 2 + (ys - v) ** 2) / (2 * SPOT_SIGMA**2))
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def write_flight(
+    root: Path,
+    seconds: float = 3.0,
+    compressed: bool = True,
+    image_rig: Rig | None = None,
+    garbage_at: tuple[int, ...] = (),
+    extra_topic: bool = False,
+) -> tuple[Path, Path]:
+    """A simulated flight: ``root/bag`` (images + /ground_truth/tracks) and ``root/calib``.
+
+    ``image_rig``: render with other intrinsics than calibrated (size mismatch);
+    ``garbage_at``: frame indices at which cam0 gets bytes that are not an Image;
+    ``extra_topic``: also record a topic the pipeline does not know.
+    """
+    rig = rig_of()
+    save_rig(root / "calib", rig)
+    render_rig = image_rig or rig
+    types = messages.rosbags_types()
+    rng = np.random.default_rng(7)
+    n = int(round(seconds * FPS))
+    t = np.arange(n) / FPS
+    pos, vel = uav_at(t)
+    suffix, msgtype = (
+        ("/image_raw/compressed", "sensor_msgs/msg/CompressedImage")
+        if compressed
+        else ("/image_raw", "sensor_msgs/msg/Image")
+    )
+    with BagWriter(root / "bag") as bag:
+        for name in rig.names:
+            bag.add_topic(f"/{name}{suffix}", msgtype)
+        bag.add_topic("/ground_truth/tracks", "sensor_msgs/msg/PointCloud2")
+        if extra_topic:
+            bag.add_topic("/rosout_like", "std_msgs/msg/String")
+        for k in range(n):
+            stamp = T0 + t[k]
+            truth = TrackSet(stamp, (TrackEstimate(stamp, 0, pos[k], vel[k], np.eye(6) * 1e-6),))
+            bag.write("/ground_truth/tracks", messages.tracks_to_msg(truth, types), stamp)
+            if extra_topic:
+                bag.write("/rosout_like", types.new("std_msgs/msg/String", data="hello"), stamp)
+            for i, cam in enumerate(render_rig.cameras):
+                cam_stamp = stamp + 0.002 * i  # free-running cameras, a few ms apart
+                if k in garbage_at and i == 0:
+                    bag.write(f"/{cam.name}{suffix}", b"\x00\x01\x00\x00not an image", cam_stamp)
+                    continue
+                w, h = cam.intrinsics.width, cam.intrinsics.height
+                uvs = cam.project(_pos_at(cam_stamp - T0))
+                img = render(rng, uvs, w, h)
+                build = messages.compressed_image_to_msg if compressed else messages.image_to_msg
+                bag.write(
+                    f"/{cam.name}{suffix}",
+                    build(img, cam_stamp, f"{cam.name}_optical", types),
+                    cam_stamp,
+                )
+    return root / "bag", root / "calib"
+
+
+def _pos_at(t: float) -> np.ndarray:
+    return uav_at(np.array([t]))[0]
+
+
+def position_errors(tracks_csv: Path) -> np.ndarray:
+    """(N, 3) track minus truth at the track stamps, confirmed rows only."""
+    rows = [(t.stamp, *t.position) for ts in read_tracks(tracks_csv) for t in ts.tracks]
+    arr = np.asarray(rows).reshape(-1, 4)
+    truth, _ = uav_at(arr[:, 0] - T0)
+    return arr[:, 1:] - truth
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory) -> tuple[Path, Path]:
+    return write_flight(tmp_path_factory.mktemp("flight"))
+
+
+@pytest.fixture(scope="module")
+def replayed(flight, tmp_path_factory):
+    bag, calib = flight
+    out = tmp_path_factory.mktemp("replay")
+    return replay(bag, calib, out, workers=2, progress=False), out
+
+
+def test_replay_tracks_the_simulated_uav_within_a_pixel_at_range(replayed):
+    result, out = replayed
+    err = position_errors(out / "tracks.csv")
+    assert len(err) > 0.8 * 3.0 * FPS  # a track for nearly every frame set once confirmed
+    rmse = np.sqrt(np.mean(err**2, axis=0))
+    # Sub-pixel centroids on three views: well inside 1 px at the farthest range per axis.
+    assert np.all(rmse < PX_AT_RANGE), rmse
+    assert result.report["counts"]["track_ids"] == 1
+
+
+def test_replay_writes_csvs_report_and_evaluation(replayed):
+    result, out = replayed
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "ok"
+    assert report["counts"]["frames"] == {"cam0": 60, "cam1": 60, "cam2": 60}
+    assert set(report["stages"]) == {"read", "decode", "detect", "associate", "track", "write"}
+    assert report["realtime_factor"] > 0
+    assert report["counts"]["truth_rows"] == 60
+    assert "evaluation" in report and report["evaluation"]["truth"] == "/ground_truth/tracks"
+    assert (out / "detections.csv").read_text().startswith("stamp,camera,u,v,area,intensity\n")
+
+
+def test_output_bag_holds_every_uav_topic_readable_with_rosbags(replayed):
+    from rosbags.highlevel import AnyReader
+
+    _, out = replayed
+    with AnyReader([out / "bag"]) as reader:
+        counts: dict[str, int] = {}
+        for conn, _, raw in reader.messages():
+            reader.deserialize(raw, conn.msgtype)
+            counts[conn.topic] = counts.get(conn.topic, 0) + 1
+    for topic in pipeline.OUTPUT_TOPICS:
+        assert counts.get(topic, 0) > 0, topic
+    for cam in ("cam0", "cam1", "cam2"):
+        assert counts[f"/{cam}/detections"] == 60
+
+
+def test_detections_only_bag_gives_the_same_tracks(replayed, flight, tmp_path):
+    # The replay's output bag holds /<camera>/detections and no images: replaying it
+    # skips detection and must reproduce the tracks (the /uav/* topics are ignored).
+    _, out = replayed
+    _, calib = flight
+    again = replay(out / "bag", calib, tmp_path, workers=1, progress=False)
+    assert again.report["inputs"]["images"] == {}
+    assert again.report["counts"]["detections"] == replayed[0].report["counts"]["detections"]
+    assert again.report["drops"]["unknown_topics"]["/uav/tracks"] > 0
+    first = np.loadtxt(out / "tracks.csv", delimiter=",", skiprows=1)
+    second = np.loadtxt(tmp_path / "tracks.csv", delimiter=",", skiprows=1)
+    assert first.shape == second.shape
+    # detections go through float32 PointCloud2: u, v keep ~1e-5 px
+    np.testing.assert_allclose(second[:, 2:5], first[:, 2:5], atol=1e-3)
+
+
+def test_results_do_not_depend_on_the_number_or_kind_of_workers(flight, replayed, tmp_path):
+    bag, calib = flight
+    _, out = replayed
+    reference = (out / "tracks.csv").read_text()
+    for workers, executor in ((1, "thread"), (2, "process")):
+        dest = tmp_path / f"{executor}{workers}"
+        replay(
+            bag, calib, dest, workers=workers, executor=executor, write_bag=False, progress=False
+        )
+        assert (dest / "tracks.csv").read_text() == reference, (workers, executor)
+        assert not (dest / "bag").exists()
+
+
+def test_a_message_that_does_not_deserialize_is_skipped_and_counted(tmp_path):
+    bag, calib = write_flight(tmp_path, seconds=1.0, garbage_at=(3, 7), extra_topic=True)
+    result = replay(bag, calib, tmp_path / "out", progress=False)
+    assert result.report["drops"]["undeserializable_messages"] == 2
+    assert result.report["counts"]["frames"]["cam0"] == 20 - 2
+    assert result.report["drops"]["unknown_topics"] == {"/rosout_like": 20}
+    assert any("/rosout_like" in w for w in result.report["warnings"])
+
+
+def test_missing_bag_is_a_one_line_error(tmp_path, flight):
+    _, calib = flight
+    with pytest.raises(ReplayError, match=r"nope: no such rosbag2") as info:
+        replay(tmp_path / "nope", calib, tmp_path / "out")
+    assert "\n" not in str(info.value)
+
+
+def test_a_damaged_bag_is_a_one_line_error_naming_it(tmp_path, flight):
+    from uav_camera_array.errors import UserError
+
+    bag, calib = write_flight(tmp_path / "f", seconds=0.5)
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    with pytest.raises(UserError, match=str(bag)) as info:
+        replay(bag, calib, tmp_path / "out")
+    assert "\n" not in str(info.value)
+
+
+def test_bag_without_inputs_for_the_calibrated_cameras_is_an_error(tmp_path):
+    with BagWriter(tmp_path / "bag") as bag:
+        bag.write("/other/topic", messages.rosbags_types().new("std_msgs/msg/String", data="x"), T0)
+    save_rig(tmp_path / "calib", rig_of())
+    with pytest.raises(ReplayError, match=r"no image or detection topic .*cam0.*/other/topic"):
+        replay(tmp_path / "bag", tmp_path / "calib", tmp_path / "out")
+
+
+def test_images_whose_size_disagrees_with_the_calibration_are_counted_and_skipped(tmp_path):
+    calibrated = rig_of()
+    # cam2 delivers 640x480 frames although calibrated for 320x240.
+    wrong = Rig(
+        list(calibrated.cameras[:2])
+        + [
+            Camera(
+                "cam2",
+                Intrinsics.create(2 * WIDTH, 2 * HEIGHT, 2 * FOCAL, name="cam2"),
+                calibrated["cam2"].pose,
+            )
+        ]
+    )
+    bag, calib = write_flight(tmp_path, seconds=1.0, image_rig=wrong)
+    result = replay(bag, calib, tmp_path / "out", progress=False)
+    assert result.report["drops"]["image_size_mismatch"] == {"cam2": 20}
+    assert "cam2" not in result.report["counts"]["frames"]
+    assert sum("cam2" in w and "640" in w for w in result.report["warnings"]) == 1
+    # Two good views still triangulate.
+    assert result.report["counts"]["track_rows"] > 0
+
+
+def test_a_failure_part_way_leaves_the_outputs_of_what_was_processed(tmp_path, flight, monkeypatch):
+    from uav_camera_array import tracking
+
+    bag, calib = flight
+    original = tracking.TrackerStage.push
+    calls = {"n": 0}
+
+    def failing_push(self, obs):
+        calls["n"] += 1
+        if calls["n"] > 30:
+            raise RuntimeError("tracker exploded")
+        return original(self, obs)
+
+    monkeypatch.setattr(tracking.TrackerStage, "push", failing_push)
+    with pytest.raises(RuntimeError, match="tracker exploded"):
+        replay(bag, calib, tmp_path, progress=False)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["status"] == "failed" and "tracker exploded" in report["error"]
+    assert report["counts"]["track_sets"] == 30
+    assert len((tmp_path / "tracks.csv").read_text().splitlines()) > 1
+    with BagReader(tmp_path / "bag") as out_bag:
+        assert out_bag.topics["/uav/tracks"].count == 30
+
+
+def test_topic_plan_prefers_raw_images_and_reports_superseded_detections():
+    plan = pipeline.plan_topics(
+        {
+            "/cam0/image_raw": "sensor_msgs/msg/Image",
+            "/cam0/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+            "/cam0/detections": "sensor_msgs/msg/PointCloud2",
+            "/cam1/detections": "sensor_msgs/msg/PointCloud2",
+            "/cam9/image_raw": "sensor_msgs/msg/Image",
+        },
+        ["cam0", "cam1"],
+    )
+    assert plan.images == {"/cam0/image_raw": "cam0"}
+    assert plan.detections == {"/cam1/detections": "cam1"}
+    assert plan.superseded == {"/cam0/detections": "cam0"}
+    assert set(plan.unknown) == {"/cam0/image_raw/compressed", "/cam9/image_raw"}

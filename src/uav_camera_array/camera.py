@@ -258,6 +258,9 @@ class Pose:
 
     position: np.ndarray
     rotation: np.ndarray
+    # The unit quaternion a pose was read as, so that writing it back reproduces the
+    # file's numbers exactly (matrix -> quaternion is exact only to rounding).
+    _quaternion: np.ndarray | None = dataclasses.field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         p = np.array(self.position, dtype=np.float64).reshape(-1)
@@ -280,11 +283,22 @@ class Pose:
         Raises:
             CameraError: on a zero-length quaternion or a bad position.
         """
+        q = np.array(q_xyzw, dtype=np.float64).reshape(-1)
+        if q.shape != (4,):
+            raise CameraError(f"pose: orientation: expected [qx, qy, qz, qw], got {q.tolist()}")
+        n = float(np.linalg.norm(q))
+        # Leave an already-unit quaternion's bits alone: re-dividing by a norm one ulp
+        # off 1 would make a read-write-read cycle drift in the last digit.
+        if abs(n - 1.0) > 4 * np.finfo(np.float64).eps and n > 0 and np.isfinite(n):
+            q = q / n
         try:
-            R = geometry.quaternion_to_matrix(q_xyzw)
+            R = geometry.quaternion_to_matrix(q)
         except geometry.GeometryError as exc:
             raise CameraError(f"pose: orientation: {exc}") from exc
-        return cls(np.asarray(position, dtype=np.float64), R)
+        pose = cls(np.asarray(position, dtype=np.float64), R)
+        q.setflags(write=False)
+        object.__setattr__(pose, "_quaternion", q)
+        return pose
 
     @classmethod
     def look_at(
@@ -306,7 +320,10 @@ class Pose:
         return cls(np.asarray(position, dtype=np.float64), R)
 
     def quaternion(self) -> np.ndarray:
-        """Orientation as a unit quaternion ``(x, y, z, w)`` with ``w >= 0``."""
+        """Orientation as a unit quaternion ``(x, y, z, w)``: the one the pose was made
+        from by :meth:`from_quaternion` (normalised), otherwise the one with ``w >= 0``."""
+        if self._quaternion is not None:
+            return self._quaternion.copy()
         return geometry.matrix_to_quaternion(self.rotation)
 
     def perturbed(self, delta: Sequence[float] | np.ndarray) -> Pose:

@@ -15,6 +15,12 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
         (f"share/{PACKAGE}/calib", glob("calib/*.yaml")),
+        # The demo's sample recording (bags/README.md): `uav-camera-array demo` finds it
+        # under <prefix>/share/uav_camera_array/bags after `pip install .` or colcon.
+        (f"share/{PACKAGE}/bags", glob("bags/README.md")),
+        (f"share/{PACKAGE}/bags/sample", glob("bags/sample/*.*")),
+        (f"share/{PACKAGE}/bags/sample/bag", glob("bags/sample/bag/*")),
+        (f"share/{PACKAGE}/bags/sample/calib", glob("bags/sample/calib/*.yaml")),
         # Node executables: `ros2 run uav_camera_array <name>` looks in lib/<package>/.
         (f"lib/{PACKAGE}", glob("nodes/*")),
     ],

@@ -1,0 +1,53 @@
+"""``uav-camera-array demo``: the bundled sample flight, scored against its ground truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from uav_camera_array import pipeline
+from uav_camera_array.cli import main
+from uav_camera_array.commands import demo
+
+
+def test_sample_recording_is_bundled_with_calibration_and_under_20_mb():
+    bag, calib = demo.sample_bag()
+    assert (bag / "metadata.yaml").is_file()
+    assert (calib / "extrinsics.yaml").is_file()
+    size = sum(p.stat().st_size for p in bag.parent.rglob("*") if p.is_file())
+    assert size <= 20 * 1024 * 1024, size
+
+
+def test_demo_prints_accuracy_and_where_the_outputs_are(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "accuracy against /ground_truth/tracks" in text
+    for word in ("RMSE", "MOTA", "ID switches"):
+        assert word in text, word
+    assert str(out / "tracks.csv") in text
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "ok" and report["counts"]["track_ids"] >= 1
+    assert report["plots"] and all(Path(p).is_file() for p in report["plots"])
+
+
+def test_sample_is_found_under_the_install_prefix_share_folder(tmp_path, monkeypatch):
+    # pip/colcon layout: <prefix>/lib/python3.X/site-packages/uav_camera_array/ and the
+    # data_files of setup.py under <prefix>/share/uav_camera_array/.
+    pkg = tmp_path / "prefix" / "lib" / "python3.11" / "site-packages" / "uav_camera_array"
+    pkg.mkdir(parents=True)
+    sample = tmp_path / "prefix" / "share" / "uav_camera_array" / "bags" / demo.SAMPLE
+    (sample / "bag").mkdir(parents=True)
+    (sample / "bag" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (sample / "calib").mkdir()
+    monkeypatch.setattr(pipeline, "__file__", str(pkg / "pipeline.py"))
+    monkeypatch.setattr(pipeline.sys, "prefix", str(tmp_path / "elsewhere"))
+    assert demo.sample_bag() == (sample / "bag", sample / "calib")
+
+
+def test_missing_sample_is_a_one_line_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, "share_dirs", lambda: [tmp_path / "share" / "uav_camera_array"])
+    with pytest.raises(demo.DemoError, match=r"bags/sample/ is not installed"):
+        demo.sample_bag()

@@ -1,0 +1,104 @@
+"""``uav-camera-array replay``: what a user sees on good and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from test_pipeline import write_flight
+
+from uav_camera_array.cli import main
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    return write_flight(tmp_path_factory.mktemp("cmd_flight"), seconds=1.5)
+
+
+def test_replay_prints_a_summary_and_where_the_outputs_are(flight, tmp_path, capsys):
+    bag, calib = flight
+    out = tmp_path / "out"
+    assert main(["replay", str(bag), "--calib", str(calib), "-o", str(out), "--workers", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "replayed 1.4" in text and "real time" in text
+    assert "accuracy against /ground_truth/tracks" in text
+    for name in ("tracks.csv", "detections.csv", "report.json"):
+        assert str(out / name) in text
+        assert (out / name).is_file()
+    assert (out / "bag" / "metadata.yaml").is_file()
+
+
+def test_no_bag_option_writes_only_the_csvs_and_report(flight, tmp_path, capsys):
+    bag, calib = flight
+    assert (
+        main(
+            [
+                "replay",
+                str(bag),
+                "--calib",
+                str(calib),
+                "-o",
+                str(tmp_path),
+                "--no-bag",
+                "--no-plots",
+            ]
+        )
+        == 0
+    )
+    assert not (tmp_path / "bag").exists()
+    assert json.loads((tmp_path / "report.json").read_text())["status"] == "ok"
+
+
+def test_truth_csv_option_is_used_for_the_evaluation(flight, tmp_path, capsys):
+    import numpy as np
+    from test_pipeline import T0, uav_at
+
+    from uav_camera_array.csvio import TruthWriter
+
+    bag, calib = flight
+    truth = tmp_path / "truth.csv"
+    t = np.arange(0, 1.5, 0.01)
+    pos, vel = uav_at(t)
+    with TruthWriter(truth) as w:
+        for k in range(len(t)):
+            w.write(T0 + t[k], 5, pos[k], vel[k])
+    out = tmp_path / "out"
+    assert (
+        main(["replay", str(bag), "--calib", str(calib), "-o", str(out), "--truth", str(truth)])
+        == 0
+    )
+    report = json.loads((out / "report.json").read_text())
+    assert report["evaluation"]["truth"] == str(truth)
+
+
+@pytest.mark.parametrize(
+    "make_args, expected",
+    [
+        (
+            lambda tmp, calib: [str(tmp / "missing_bag"), "--calib", str(calib)],
+            "missing_bag: no such rosbag2",
+        ),
+        (lambda tmp, calib: [str(tmp / "bag"), "--calib", str(tmp / "nocalib")], "nocalib"),
+        (
+            lambda tmp, calib: [str(tmp / "bag"), "--calib", str(calib), "--workers", "0"],
+            "--workers",
+        ),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(flight, tmp_path, capsys, make_args, expected):
+    bag, calib = flight
+    (tmp_path / "bag").symlink_to(bag)
+    code = main(["replay", *make_args(tmp_path, calib), "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("uav-camera-array: ")
+    assert expected in err
+
+
+def test_damaged_bag_exits_2_naming_the_bag(tmp_path, capsys):
+    bag, calib = write_flight(tmp_path, seconds=0.5)
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[:1000])
+    code = main(["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and str(bag) in err

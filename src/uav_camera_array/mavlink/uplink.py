@@ -397,6 +397,18 @@ class Uplink:
                 self.counters.dropped_stale += 1
         return sum(self.counters.messages.values()) - before
 
+    def flush(self, timeout: float = 0.5) -> None:
+        """Poll until the estimate held by the rate limit went out (or ``timeout`` s passed)."""
+        deadline = self._clock() + timeout
+        while self._pending is not None and self._clock() < deadline:
+            self.poll()
+            time.sleep(min(self._min_interval / 4.0, 0.005))
+
+    @property
+    def pending(self) -> bool:
+        """An estimate is waiting for the rate limit."""
+        return self._pending is not None
+
     # ------------------------------------------------------------------ status
 
     def status(self) -> dict[str, Any]:

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import config, csvio
-from ..pipeline import default_config_paths
 from ..errors import UserError
 from ..mavlink import NODE_NAME, Uplink, UplinkParams
+from ..pipeline import default_config_paths
 from ..progress import Progress
 from ..types import TrackEstimate
 

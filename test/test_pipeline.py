@@ -1,12 +1,15 @@
 """Offline replay (pipeline.replay): a recorded flight through the nodes' own stages.
 
 The bags here are small simulated recordings written with the package's own
-BagWriter and message conversions: three 320x240 pinhole cameras around a
-UAV circling 20 m up, its lamp a Gaussian spot (sigma 1.2 px, peak 150 DN) on
-read noise of 2.5 DN. Such a spot's centroid is good to ~0.05 px (Cramer-Rao
-bound ~ sigma_noise * sigma_spot / (peak * sqrt(2 pi) * ...)), far below the
-0.5 px quantisation of the free-running cameras' 2 ms offsets at the UAV's
-angular speed; 1 px at the 30 to 45 m ranges is 0.12 to 0.17 m with f = 260 px.
+BagWriter and message conversions: three 320x240 pinhole cameras (f = 260 px)
+around a UAV circling 20 m up, its lamp a Gaussian spot (sigma 1.2 px, peak
+150 DN) on read noise of 2.5 DN, rendered at each camera's own exposure time
+(free-running, 2 ms apart). The Cramer-Rao bound of such a spot's centroid in
+white noise is sigma_n / peak * sqrt(2 / pi) = 0.013 px per axis, so three
+views triangulate to a few hundredths of a pixel; the tolerance allows a
+quarter pixel at the farthest range (45 m, where 1 px = 0.17 m) for detector
+bias, the association's handling of the 2 ms offsets and the filter's lag on
+the turn.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ READ_NOISE = 2.5
 SPOT_SIGMA, SPOT_PEAK = 1.2, 150.0
 # 1 px at the farthest range (45 m) with f = 260 px; the tolerances below are in these units.
 PX_AT_RANGE = 45.0 / FOCAL
+TOLERANCE = 0.25 * PX_AT_RANGE
 
 
 def rig_of(width: int = WIDTH, height: int = HEIGHT) -> Rig:
@@ -142,13 +146,12 @@ def replayed(flight, tmp_path_factory):
     return replay(bag, calib, out, workers=2, progress=False), out
 
 
-def test_replay_tracks_the_simulated_uav_within_a_pixel_at_range(replayed):
+def test_replay_tracks_the_simulated_uav_within_a_quarter_pixel_at_range(replayed):
     result, out = replayed
     err = position_errors(out / "tracks.csv")
     assert len(err) > 0.8 * 3.0 * FPS  # a track for nearly every frame set once confirmed
     rmse = np.sqrt(np.mean(err**2, axis=0))
-    # Sub-pixel centroids on three views: well inside 1 px at the farthest range per axis.
-    assert np.all(rmse < PX_AT_RANGE), rmse
+    assert np.all(rmse < TOLERANCE), rmse
     assert result.report["counts"]["track_ids"] == 1
 
 

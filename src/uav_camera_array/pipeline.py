@@ -662,7 +662,7 @@ class _ReplayRun:
     ) -> None:
         from . import messages
         from .association import AssociatorStage
-        from .selection import SelectionParams, TargetSelector
+        from .selection import TargetSelector
         from .tracking import TrackerStage
 
         self.bag = bag
@@ -679,12 +679,8 @@ class _ReplayRun:
         self.tracker = TrackerStage(
             rig, _stage_settings(TrackerStage, params[TRACKER_NODE], TRACKER_NODE)
         )
-        selection = params[TRACKER_NODE].get("selection")
-        self.selector = TargetSelector(
-            config_mod.from_parameters(SelectionParams, selection, "tracker.selection")
-            if selection
-            else None
-        )
+        # The tracker node's parameters carry selection.* (TrackerStageParams.selection).
+        self.selector = TargetSelector(getattr(self.tracker.params, "selection", None))
         self.truth_rows: list[tuple] = []
         self.track_rows: list[tuple] = []
         self.error: BaseException | None = None

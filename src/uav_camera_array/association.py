@@ -1,0 +1,763 @@
+"""Which detections in which cameras are the same UAV: frame sets and multi-view groups.
+
+Two steps, each its own class:
+
+- :class:`FrameSetBuilder` groups the per-camera detection frames of untriggered
+  cameras (different rates, free-running phases) into frame sets by *stamp*,
+  either taking each camera's frame nearest to a reference exposure within a
+  tolerance or interpolating each camera's short 2D tracklets to that exposure.
+  It streams (``push``/``flush``), waits for a slow camera at most
+  ``max_latency`` and never stalls on a camera that went silent.
+- :class:`Associator` finds the multi-view groups of one frame set. For every
+  camera pair the symmetric epipolar transfer error (NIR landing paper eq. 5)
+  fills the matching matrix (eq. 6), solved by the Hungarian algorithm with a
+  gate. Beyond the paper's two cameras, each pairwise match is a seed: its two
+  rays are intersected, the point is looked for in every other camera, the
+  views found within the reprojection gate join it, and the point is solved
+  again from all of them. Seeds from the tracker's predictions join the same
+  pool. Groups are then chosen greedily -- most views first, predicted before
+  unpredicted, smaller error first -- so that a detection belongs to at most
+  one UAV; a ghost intersection of two cameras has no third view and no track
+  behind it, and loses its detections to the real UAVs.
+
+:class:`AssociatorStage` is what the associator node and the offline replay
+call: rig and parameters in, ``push(DetectionFrame) -> [Observations]`` out.
+
+Geometry runs on unit rays in the world frame (``Camera.bearings``), so pinhole
+and fisheye lenses share one code path; angles are turned into pixels with the
+camera's focal length (an angle ``e`` off a ray is ``f * e`` px at the image
+centre, and less than the image-plane distance towards a pinhole's corners, so a
+pixel gate never rejects more there than it would on the image plane).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .config import from_parameters, param
+from .errors import UserError
+from .types import DetectionFrame, Detections, Observations
+
+SYNC_MODES = ("nearest", "interpolate")
+EPIPOLAR_METRICS = ("sphere", "image")
+
+
+class AssociationError(UserError, ValueError):
+    """Detections the association stage cannot use (unknown camera, bad parameters)."""
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True)
+class FrameSetParams:
+    """How per-camera frames become frame sets (``associator`` node, ``framesets.*``)."""
+
+    mode: str = param(
+        "interpolate",
+        "nearest: each camera's frame nearest the reference exposure; "
+        "interpolate: each camera's detections interpolated to it along 2D tracklets",
+        choices=SYNC_MODES,
+    )
+    tolerance: float = param(
+        0.012,
+        "largest stamp difference (s) at which a frame joins a set without interpolation",
+        min=0.0,
+    )
+    max_latency: float = param(
+        0.1,
+        "longest wait (s, in stamps) for a camera's frame before a set goes out without it",
+        min=0.0,
+    )
+    reference_camera: str = param(
+        "", "camera whose exposures set the frame-set stamps (empty: the first live camera)"
+    )
+    max_interpolation_gap: float = param(
+        0.05,
+        "longest gap (s) between two frames of a camera that may be interpolated across",
+        min=0.0,
+    )
+    tracklet_gate_px: float = param(
+        25.0, "largest image motion (px) of one detection between two frames of a camera", min=0.0
+    )
+
+
+@dataclass(frozen=True)
+class AssociationParams:
+    """Multi-view association settings (ROS node ``associator``)."""
+
+    framesets: FrameSetParams = param(FrameSetParams(), "frame-set grouping")
+    epipolar_metric: str = param(
+        "sphere",
+        "sphere: eq. 5 on the viewing sphere (any lens, fast); image: on undistorted pixels (epipolar module)",
+        choices=EPIPOLAR_METRICS,
+    )
+    epipolar_gate_px: float = param(
+        4.0, "largest symmetric epipolar transfer error (px, sum of both images) of a pair", min=0.0
+    )
+    reprojection_gate_px: float = param(
+        3.0, "largest distance (px) between a detection and the group's point reprojected", min=0.0
+    )
+    min_views: int = param(
+        3, "views needed for a group no track predicted (capped at the cameras present)", min=2
+    )
+    min_views_predicted: int = param(
+        2, "views needed for a group next to a track's prediction", min=2
+    )
+    prediction_radius: float = param(
+        1.0, "a group within this distance (m) of a predicted track counts as predicted", min=0.0
+    )
+    prediction_max_age: float = param(
+        0.5, "predictions older than this (s) relative to the frame set are ignored", min=0.0
+    )
+    min_range: float = param(
+        0.5, "nearest point (m) in front of a camera that can be a UAV", min=0.0
+    )
+    max_range: float = param(
+        0.0, "farthest point (m) from a camera that can be a UAV (0: no limit)", min=0.0
+    )
+    min_parallax_deg: float = param(
+        0.2, "smallest angle between two rays for their intersection to seed a group", min=0.0
+    )
+    max_detections: int = param(
+        400,
+        "per camera and frame, the largest detections (by area) kept; the rest is clutter",
+        min=1,
+    )
+
+
+# --------------------------------------------------------------------------- frame sets
+
+
+@dataclass(frozen=True)
+class FrameSet:
+    """The frames of several cameras that belong to one instant ``stamp`` (s).
+
+    ``frames``: at most one :class:`DetectionFrame` per camera name; in
+    ``interpolate`` mode their stamps equal ``stamp``.
+    """
+
+    stamp: float
+    frames: dict[str, DetectionFrame] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def n_detections(self) -> int:
+        return sum(len(f) for f in self.frames.values())
+
+
+class FrameSetBuilder:
+    """Streams frame sets out of per-camera frames arriving in (roughly) stamp order.
+
+    The set stamps are the exposures of a reference camera -- the configured one,
+    or the first camera in the list that is alive (sent a frame within
+    ``max_latency`` of the newest stamp seen), so a reference that goes silent
+    is replaced and output continues. A set waits for each other camera until
+    that camera's frames pass the stamp, or ``max_latency`` passes in stamps.
+    Frames arriving behind what was already emitted are dropped and counted in
+    ``late``.
+    """
+
+    def __init__(self, cameras: Sequence[str], params: FrameSetParams | None = None) -> None:
+        """Raises AssociationError for an empty list or an unknown reference camera."""
+        self.cameras = list(cameras)
+        if not self.cameras:
+            raise AssociationError("framesets: no cameras configured")
+        self.params = params or FrameSetParams()
+        ref = self.params.reference_camera
+        if ref and ref not in self.cameras:
+            raise AssociationError(
+                f"framesets.reference_camera: {ref!r} is not a configured camera ({', '.join(self.cameras)})"
+            )
+        self._buf: dict[str, deque[DetectionFrame]] = {c: deque() for c in self.cameras}
+        self._last_seen: dict[str, float] = {}
+        self._prev: dict[str, DetectionFrame] = {}  # newest frame at or before the last set
+        self._used: dict[str, float] = {}  # stamp of the newest frame that joined a set as it is
+        self._watermark = -math.inf
+        self._emitted = -math.inf
+        self.late = 0
+        self.emitted = 0
+
+    def push(self, frame: DetectionFrame) -> list[FrameSet]:
+        """Add one camera frame; returns the frame sets that became complete.
+
+        Raises AssociationError for a camera not in the configured list.
+        """
+        if frame.camera not in self._buf:
+            raise AssociationError(
+                f"framesets: unknown camera {frame.camera!r} (configured: {', '.join(self.cameras)})"
+            )
+        last = self._last_seen.get(frame.camera)
+        if (
+            last is not None and frame.stamp <= last
+        ) or frame.stamp <= self._emitted - self.params.max_latency:
+            self.late += 1
+            return []
+        self._last_seen[frame.camera] = frame.stamp
+        self._buf[frame.camera].append(frame)
+        self._watermark = max(self._watermark, frame.stamp)
+        return self._drain(final=False)
+
+    def flush(self) -> list[FrameSet]:
+        """End of stream: every buffered reference frame becomes a set."""
+        out = self._drain(final=True)
+        for c in self.cameras:
+            self._buf[c].clear()
+        return out
+
+    # ------------------------------------------------------------------ internals
+
+    def _alive(self, camera: str, final: bool) -> bool:
+        if final:
+            return bool(self._buf[camera])
+        seen = self._last_seen.get(camera)
+        return seen is not None and seen >= self._watermark - self.params.max_latency
+
+    def _reference(self, final: bool) -> str | None:
+        ref = self.params.reference_camera
+        if ref and self._alive(ref, final) and self._pending(ref):
+            return ref
+        for c in self.cameras:
+            if self._alive(c, final) and self._pending(c):
+                return c
+        if final:
+            # Only stale cameras have frames left: take the earliest of them.
+            pending = [
+                (self._pending(c)[0].stamp, i, c)
+                for i, c in enumerate(self.cameras)
+                if self._pending(c)
+            ]
+            return min(pending)[2] if pending else None
+        return None
+
+    def _pending(self, camera: str) -> list[DetectionFrame]:
+        return [f for f in self._buf[camera] if f.stamp > self._emitted]
+
+    def _drain(self, final: bool) -> list[FrameSet]:
+        out: list[FrameSet] = []
+        while True:
+            ref = self._reference(final)
+            if ref is None:
+                break
+            anchor = self._pending(ref)[0]
+            t = anchor.stamp
+            if not final and not self._ready(ref, t):
+                break
+            out.append(self._build(ref, anchor))
+            self._emitted = t
+            self.emitted += 1
+            self._prune(t)
+        return out
+
+    def _ready(self, ref: str, t: float) -> bool:
+        p = self.params
+        if self._watermark > t + p.max_latency:
+            return True
+        wait_past = t + (p.tolerance if p.mode == "nearest" else 0.0)
+        for c in self.cameras:
+            if c == ref:
+                continue
+            last = self._last_seen.get(c)
+            if last is None or last < self._watermark - p.max_latency:
+                continue  # silent camera: do not wait for it
+            if last < wait_past:
+                return False
+        return True
+
+    def _build(self, ref: str, anchor: DetectionFrame) -> FrameSet:
+        t = anchor.stamp
+        p = self.params
+        frames = {ref: anchor}
+        for c in self.cameras:
+            if c == ref:
+                continue
+            buf = self._buf[c]
+            before = [f for f in buf if f.stamp <= t]
+            after = [f for f in buf if f.stamp > t]
+            prev = before[-1] if before else self._prev.get(c)
+            nxt = after[0] if after else None
+            if p.mode == "interpolate" and prev is not None and prev.stamp == t:
+                frames[c] = prev
+            elif (
+                p.mode == "interpolate"
+                and prev is not None
+                and nxt is not None
+                and nxt.stamp - prev.stamp <= p.max_interpolation_gap
+            ):
+                frames[c] = interpolate_frames(prev, nxt, t, p.tracklet_gate_px)
+            else:
+                # A frame joins one set only, unless it is interpolated from.
+                near = [
+                    f
+                    for f in (prev, nxt)
+                    if f is not None
+                    and abs(f.stamp - t) <= p.tolerance
+                    and f.stamp > self._used.get(c, -math.inf)
+                ]
+                if near:
+                    frames[c] = min(near, key=lambda f: abs(f.stamp - t))
+                    self._used[c] = frames[c].stamp
+        return FrameSet(t, frames)
+
+    def _prune(self, t: float) -> None:
+        for c in self.cameras:
+            buf = self._buf[c]
+            # Keep the newest frame at or before t: the next set may interpolate from it.
+            while buf and buf[0].stamp <= t:
+                self._prev[c] = buf.popleft()
+
+
+def interpolate_frames(
+    a: DetectionFrame, b: DetectionFrame, t: float, gate_px: float
+) -> DetectionFrame:
+    """Detections of one camera moved to stamp ``t`` between its frames ``a`` and ``b``.
+
+    Detections of the two frames are paired into 2D tracklets by the Hungarian
+    algorithm on their pixel distance (pairs farther than ``gate_px`` stay
+    unpaired); a pair is interpolated linearly, an unpaired detection is kept
+    from whichever frame is closer to ``t`` (it appeared or vanished in between).
+    """
+    span = b.stamp - a.stamp
+    w = 0.0 if span <= 0 else min(max((t - a.stamp) / span, 0.0), 1.0)
+    da, db = a.detections, b.detections
+    if len(da) == 0 or len(db) == 0:
+        near = a if w < 0.5 else b
+        return DetectionFrame(a.camera, t, near.detections)
+    diff = da.uv[:, None, :] - db.uv[None, :, :]
+    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    ok = dist <= gate_px
+    ia = np.zeros(0, np.int64)
+    ib = np.zeros(0, np.int64)
+    if ok.any():
+        rows = np.flatnonzero(ok.any(axis=1))
+        cols = np.flatnonzero(ok.any(axis=0))
+        sub = dist[np.ix_(rows, cols)]
+        r, c = linear_sum_assignment(np.where(ok[np.ix_(rows, cols)], sub, gate_px * 1e3 + 1.0))
+        keep = ok[rows[r], cols[c]]
+        ia, ib = rows[r[keep]], cols[c[keep]]
+    uv = (1.0 - w) * da.uv[ia] + w * db.uv[ib]
+    area = (1.0 - w) * da.area[ia] + w * db.area[ib]
+    inten = (1.0 - w) * da.intensity[ia] + w * db.intensity[ib]
+    lone = da if w < 0.5 else db
+    paired = ia if w < 0.5 else ib
+    rest = np.setdiff1d(np.arange(len(lone)), paired)
+    det = Detections(
+        np.concatenate([uv, lone.uv[rest]]),
+        np.concatenate([area, lone.area[rest]]),
+        np.concatenate([inten, lone.intensity[rest]]),
+    )
+    return DetectionFrame(a.camera, t, det)
+
+
+# --------------------------------------------------------------------------- association
+
+
+@dataclass
+class AssociationStats:
+    """Counts of the last :meth:`Associator.associate` call (for diagnostics and reports)."""
+
+    cameras: int = 0
+    detections: int = 0
+    seeds: int = 0
+    candidates: int = 0
+    groups: int = 0
+    predicted: int = 0
+
+
+def epipolar_cost_sphere(
+    center_a: np.ndarray,
+    rays_a: np.ndarray,
+    focal_a: float,
+    center_b: np.ndarray,
+    rays_b: np.ndarray,
+    focal_b: float,
+) -> np.ndarray:
+    """Matching matrix (eq. 6) of the symmetric epipolar transfer error (eq. 5), in px.
+
+    ``rays_a`` (Na, 3), ``rays_b`` (Nb, 3): unit world rays of the detections.
+    The epipolar "line" of ray ``a`` in camera ``b`` is the plane through both
+    centres and the ray; the distance of ray ``b`` from it is the sine of the
+    angle, ``|t . (a x b)| / |t x a|`` with ``t`` the baseline, and the same the
+    other way round. Each distance is scaled by its camera's focal length.
+    """
+    t = center_b - center_a
+    na = np.cross(t, rays_a)  # normals of a's epipolar planes
+    nb = np.cross(t, rays_b)
+    triple = np.abs(na @ rays_b.T)  # |t . (a x b)| for every pair
+    la = np.linalg.norm(na, axis=1)
+    lb = np.linalg.norm(nb, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sin_b = np.clip(triple / la[:, None], 0.0, 1.0)
+        sin_a = np.clip(triple / lb[None, :], 0.0, 1.0)
+    # Angles, as epipolar.epipolar_error measures them for fisheye lenses.
+    return focal_b * np.arcsin(sin_b) + focal_a * np.arcsin(sin_a)
+
+
+class Associator:
+    """Multi-view groups of one frame set (see the module docstring for the method)."""
+
+    def __init__(self, cameras: Sequence[Any], params: AssociationParams | None = None) -> None:
+        """``cameras``: the configured :class:`~.camera.Camera` list (group camera indices refer to it)."""
+        self.cameras = list(cameras)
+        self.params = params or AssociationParams()
+        self.index = {c.name: i for i, c in enumerate(self.cameras)}
+        self.centers = np.array([c.center for c in self.cameras], dtype=np.float64).reshape(-1, 3)
+        self.rotations = [np.asarray(c.pose.rotation, dtype=np.float64) for c in self.cameras]
+        self.focal = np.array([c.focal_px for c in self.cameras], dtype=np.float64)
+        self.stats = AssociationStats()
+        self._cos_parallax = math.cos(math.radians(self.params.min_parallax_deg))
+
+    # ------------------------------------------------------------------ public
+
+    def associate(self, frameset: FrameSet, predictions: np.ndarray | None = None) -> Observations:
+        """Groups of detections, one per UAV candidate, as :class:`Observations`.
+
+        ``predictions`` (K, 3): where tracked UAVs are expected at this stamp.
+        Raises AssociationError for a camera name the associator was not built with.
+        """
+        p = self.params
+        cams, uvs, rays = self._rays(frameset)
+        self.stats = AssociationStats(cameras=len(cams), detections=sum(len(u) for u in uvs))
+        if len(cams) < 2:
+            return Observations.empty(frameset.stamp)
+        offsets = np.concatenate([[0], np.cumsum([len(u) for u in uvs])])
+        seeds = self._pair_seeds(cams, uvs, rays)
+        points = [self._seed_points(cams, rays, seeds)] if seeds.shape[0] else []
+        forced = [seeds] if seeds.shape[0] else []
+        preds = (
+            np.zeros((0, 3))
+            if predictions is None
+            else np.asarray(predictions, float).reshape(-1, 3)
+        )
+        preds = preds[np.isfinite(preds).all(axis=1)]
+        if preds.shape[0]:
+            points.append(preds)
+            forced.append(np.full((preds.shape[0], 4), -1, np.int64))
+        self.stats.seeds = int(sum(x.shape[0] for x in points))
+        if not points:
+            return Observations.empty(frameset.stamp)
+        X = np.concatenate(points)
+        force = np.concatenate(forced)
+        views, X, rms = self._grow(cams, rays, X, force)
+        n_views = (views >= 0).sum(axis=1)
+        predicted = np.zeros(X.shape[0], bool)
+        if preds.shape[0]:
+            d = np.linalg.norm(X[:, None, :] - preds[None, :, :], axis=2)
+            predicted = d.min(axis=1) <= p.prediction_radius
+        need_unpredicted = min(p.min_views, len(cams))
+        need = np.where(predicted, min(p.min_views_predicted, need_unpredicted), need_unpredicted)
+        ok = (n_views >= need) & (rms <= p.reprojection_gate_px) & np.isfinite(X).all(axis=1)
+        ok &= self._in_range(cams, X)
+        views, n_views, rms, predicted, need = (
+            views[ok],
+            n_views[ok],
+            rms[ok],
+            predicted[ok],
+            need[ok],
+        )
+        if views.shape[0] == 0:
+            return Observations.empty(frameset.stamp)
+        # The same UAV is seeded by many pairs: keep one candidate per set of views.
+        key = np.ascontiguousarray(views).view(
+            np.dtype((np.void, views.dtype.itemsize * views.shape[1]))
+        )
+        _, first = np.unique(key.ravel(), return_index=True)
+        views, n_views, rms, predicted, need = (
+            views[first],
+            n_views[first],
+            rms[first],
+            predicted[first],
+            need[first],
+        )
+        self.stats.candidates = int(views.shape[0])
+        order = np.lexsort((rms, ~predicted, -n_views))
+        gid = np.where(views >= 0, views + offsets[:-1][None, :], -1)
+        used = np.zeros(int(offsets[-1]), bool)
+        groups: list[np.ndarray] = []
+        n_pred = 0
+        for k in order:
+            g = gid[k]
+            m = g >= 0
+            if used[g[m]].any():
+                m &= ~used[np.where(m, g, 0)]
+                if int(m.sum()) < need[k]:
+                    continue
+            used[g[m]] = True
+            groups.append(np.stack([np.flatnonzero(m), views[k, m]], axis=1))
+            n_pred += int(predicted[k])
+        self.stats.groups = len(groups)
+        self.stats.predicted = n_pred
+        return self._observations(frameset.stamp, cams, uvs, groups)
+
+    # ------------------------------------------------------------------ steps
+
+    def _rays(self, frameset: FrameSet) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
+        cams, uvs, rays = [], [], []
+        for name, frame in frameset.frames.items():
+            i = self.index.get(name)
+            if i is None:
+                raise AssociationError(
+                    f"associator: unknown camera {name!r} (configured: {', '.join(self.index)})"
+                )
+            det = frame.detections
+            if len(det) == 0:
+                continue
+            if len(det) > self.params.max_detections:
+                det = det.select(np.argsort(-det.area, kind="stable")[: self.params.max_detections])
+            b = self.cameras[i].bearings(det.uv)
+            good = np.isfinite(b).all(axis=1)
+            if not good.all():
+                det, b = det.select(good), b[good]
+            if len(det) == 0:
+                continue
+            cams.append(i)
+            uvs.append(det.uv)
+            rays.append(b @ self.rotations[i].T)
+        order = np.argsort(cams)
+        return [cams[k] for k in order], [uvs[k] for k in order], [rays[k] for k in order]
+
+    def _pair_cost(self, ca: int, cb: int, ra: np.ndarray, rb: np.ndarray, uva, uvb) -> np.ndarray:
+        if self.params.epipolar_metric == "image":
+            from .epipolar import epipolar_error
+
+            return np.asarray(epipolar_error(self.cameras[ca], uva, self.cameras[cb], uvb), float)
+        return epipolar_cost_sphere(
+            self.centers[ca], ra, self.focal[ca], self.centers[cb], rb, self.focal[cb]
+        )
+
+    def _pair_seeds(self, cams, uvs, rays) -> np.ndarray:
+        """Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b)."""
+        p = self.params
+        out = []
+        big = p.epipolar_gate_px * 1e3 + 1.0
+        for a in range(len(cams)):
+            for b in range(a + 1, len(cams)):
+                ra, rb = rays[a], rays[b]
+                cost = self._pair_cost(cams[a], cams[b], ra, rb, uvs[a], uvs[b])
+                ok = cost <= p.epipolar_gate_px
+                if not ok.any():
+                    continue
+                ok &= self._in_front(cams[a], cams[b], ra, rb)
+                rows = np.flatnonzero(ok.any(axis=1))
+                cols = np.flatnonzero(ok.any(axis=0))
+                if rows.size == 0:
+                    continue
+                sub_ok = ok[np.ix_(rows, cols)]
+                r, c = linear_sum_assignment(np.where(sub_ok, cost[np.ix_(rows, cols)], big))
+                keep = sub_ok[r, c]
+                n = int(keep.sum())
+                if n:
+                    out.append(
+                        np.stack(
+                            [np.full(n, a), rows[r[keep]], np.full(n, b), cols[c[keep]]], axis=1
+                        )
+                    )
+        return np.concatenate(out).astype(np.int64) if out else np.zeros((0, 4), np.int64)
+
+    def _in_front(self, ca: int, cb: int, ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
+        """Pairs whose closest approach lies in front of both cameras, with enough parallax."""
+        w0 = self.centers[ca] - self.centers[cb]
+        cos = ra @ rb.T
+        d = ra @ w0
+        e = rb @ w0
+        denom = 1.0 - cos**2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            la = (cos * e[None, :] - d[:, None]) / denom
+            lb = (e[None, :] - cos * d[:, None]) / denom
+        lo = self.params.min_range
+        return (la > lo) & (lb > lo) & (np.abs(cos) < self._cos_parallax)
+
+    def _seed_points(self, cams, rays, seeds: np.ndarray) -> np.ndarray:
+        """Midpoints of the closest approach of each seed's two rays."""
+        sa, ia, sb, ib = seeds.T
+        ca = np.array(cams)[sa]
+        cb = np.array(cams)[sb]
+        da = _gather(rays, sa, ia)
+        db = _gather(rays, sb, ib)
+        Ca, Cb = self.centers[ca], self.centers[cb]
+        w0 = Ca - Cb
+        cos = np.einsum("ij,ij->i", da, db)
+        d = np.einsum("ij,ij->i", da, w0)
+        e = np.einsum("ij,ij->i", db, w0)
+        denom = np.maximum(1.0 - cos**2, 1e-12)
+        la = (cos * e - d) / denom
+        lb = (e - cos * d) / denom
+        return 0.5 * ((Ca + la[:, None] * da) + (Cb + lb[:, None] * db))
+
+    def _search(self, cams, rays, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest detection to each point's reprojection in every camera: (index, error px)."""
+        S = X.shape[0]
+        idx = np.full((S, len(cams)), -1, np.int64)
+        err = np.full((S, len(cams)), np.inf)
+        for s, c in enumerate(cams):
+            V = X - self.centers[c]
+            r = np.linalg.norm(V, axis=1)
+            U = V / np.where(r > 0, r, 1.0)[:, None]
+            cos = U @ rays[s].T  # (S, N)
+            best = np.argmax(cos, axis=1)
+            bc = cos[np.arange(S), best]
+            e = self.focal[c] * np.sqrt(np.maximum(1.0 - bc**2, 0.0))
+            e[bc <= 0] = np.inf
+            idx[:, s], err[:, s] = best, e
+        return idx, err
+
+    def _solve(self, cams, rays, views: np.ndarray) -> np.ndarray:
+        """Least-squares intersection of each group's rays (sum of (I - d d^T))."""
+        S = views.shape[0]
+        A = np.zeros((S, 3, 3))
+        rhs = np.zeros((S, 3))
+        eye = np.eye(3)
+        for s, c in enumerate(cams):
+            m = views[:, s] >= 0
+            if not m.any():
+                continue
+            d = rays[s][np.where(m, views[:, s], 0)]
+            M = eye[None] - d[:, :, None] * d[:, None, :]
+            M[~m] = 0.0
+            A += M
+            rhs += M @ self.centers[c]
+        good = np.linalg.det(A) > 1e-12
+        X = np.full((S, 3), np.nan)
+        if good.any():
+            X[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
+        return X
+
+    def _grow(self, cams, rays, X: np.ndarray, force: np.ndarray):
+        """Views within the reprojection gate join each seed; solve; look once more."""
+        gate = self.params.reprojection_gate_px
+        idx, err = self._search(cams, rays, X)
+        views = np.where(err <= gate, idx, -1)
+        seeded = force[:, 0] >= 0
+        if seeded.any():
+            r = np.flatnonzero(seeded)
+            views[r, force[r, 0]] = force[r, 1]
+            views[r, force[r, 2]] = force[r, 3]
+        X = self._solve(cams, rays, views)
+        idx, err = self._search(cams, rays, np.nan_to_num(X))
+        views = np.where((err <= gate) & np.isfinite(X).all(axis=1, keepdims=True), idx, -1)
+        X = self._solve(cams, rays, views)
+        _, err = self._search(cams, rays, np.nan_to_num(X))
+        sq = np.where(views >= 0, err, 0.0) ** 2
+        n = np.maximum((views >= 0).sum(axis=1), 1)
+        rms = np.sqrt(sq.sum(axis=1) / n)
+        return views, X, rms
+
+    def _in_range(self, cams, X: np.ndarray) -> np.ndarray:
+        p = self.params
+        ok = np.ones(X.shape[0], bool)
+        if p.max_range > 0:
+            d = np.linalg.norm(X[:, None, :] - self.centers[cams][None, :, :], axis=2)
+            ok &= d.min(axis=1) <= p.max_range
+        return ok
+
+    def _observations(self, stamp: float, cams, uvs, groups: list[np.ndarray]) -> Observations:
+        if not groups:
+            return Observations.empty(stamp)
+        g = np.concatenate([np.full(len(v), k) for k, v in enumerate(groups)])
+        slots = np.concatenate([v[:, 0] for v in groups])
+        dets = np.concatenate([v[:, 1] for v in groups])
+        cam = np.array(cams)[slots]
+        uv = np.array([uvs[s][d] for s, d in zip(slots, dets)]).reshape(-1, 2)
+        return Observations(stamp, g, cam, uv)
+
+
+def _gather(rays: list[np.ndarray], slot: np.ndarray, det: np.ndarray) -> np.ndarray:
+    """rays[slot[i]][det[i]] for all i, without a Python loop over i."""
+    offsets = np.concatenate([[0], np.cumsum([r.shape[0] for r in rays])])
+    flat = np.concatenate(rays)
+    return flat[offsets[slot] + det]
+
+
+# --------------------------------------------------------------------------- stage
+
+
+class AssociatorStage:
+    """The association stage as the associator node runs it: frames in, observations out.
+
+    ``predictor``: optional callable ``stamp -> (K, 3)`` positions (the offline
+    tools pass the tracker's :meth:`~.tracking.Tracker.predict` directly); otherwise
+    :meth:`set_predictions` feeds the latest published tracks (as the node does
+    from ``/uav/tracks``).
+    """
+
+    Params = AssociationParams
+
+    def __init__(
+        self,
+        rig: Any,
+        params: AssociationParams | Mapping[str, Any] | None = None,
+        predictor: Callable[[float], np.ndarray] | None = None,
+    ) -> None:
+        """``rig``: a :class:`~.calibration.io.Rig` (or any object with ``cameras`` / ``names``).
+
+        Raises ConfigError for bad parameters, AssociationError for a reference
+        camera not in the rig.
+        """
+        if params is None or isinstance(params, AssociationParams):
+            self.params = params or AssociationParams()
+        else:
+            self.params = from_parameters(AssociationParams, params, "associator")
+        cameras = list(rig.cameras)
+        self.names = [c.name for c in cameras]
+        self.builder = FrameSetBuilder(self.names, self.params.framesets)
+        self.associator = Associator(cameras, self.params)
+        self.predictor = predictor
+        self._pred_stamp: float | None = None
+        self._pred_pos = np.zeros((0, 3))
+        self._pred_vel: np.ndarray | None = None
+        self.framesets = 0
+        self.groups = 0
+
+    def set_predictions(
+        self, stamp: float, positions: np.ndarray, velocities: np.ndarray | None = None
+    ) -> None:
+        """Where tracked UAVs were at ``stamp`` (K, 3), optionally moving at ``velocities`` (K, 3).
+
+        With velocities the positions are extrapolated to each frame set's stamp
+        (an additive extension of docs/architecture.md's signature).
+        """
+        self._pred_stamp = float(stamp)
+        self._pred_pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        self._pred_vel = (
+            None if velocities is None else np.asarray(velocities, np.float64).reshape(-1, 3)
+        )
+
+    def predictions(self, stamp: float) -> np.ndarray | None:
+        """The predicted positions (K, 3) at ``stamp``, or None when there are none fresh enough."""
+        if self.predictor is not None:
+            return np.asarray(self.predictor(stamp), dtype=np.float64).reshape(-1, 3)
+        if (
+            self._pred_stamp is None
+            or abs(stamp - self._pred_stamp) > self.params.prediction_max_age
+        ):
+            return None
+        if self._pred_vel is not None and self._pred_vel.shape == self._pred_pos.shape:
+            return self._pred_pos + self._pred_vel * (stamp - self._pred_stamp)
+        return self._pred_pos
+
+    def push(self, frame: DetectionFrame) -> list[Observations]:
+        """Add one camera frame; returns the observations of the frame sets it completed.
+
+        Raises AssociationError for a camera not in the rig.
+        """
+        return [self.process(fs) for fs in self.builder.push(frame)]
+
+    def flush(self) -> list[Observations]:
+        """End of stream: associate whatever frame sets are still buffered."""
+        return [self.process(fs) for fs in self.builder.flush()]
+
+    def process(self, frameset: FrameSet) -> Observations:
+        """Associate one complete frame set (with the current predictions)."""
+        obs = self.associator.associate(frameset, self.predictions(frameset.stamp))
+        self.framesets += 1
+        self.groups += obs.n_groups
+        return obs

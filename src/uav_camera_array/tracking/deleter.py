@@ -1,0 +1,63 @@
+"""Deletion: when a track has stopped being a UAV we can see.
+
+Confirmed tracks coast through short gaps (a missed detection, a camera going
+dark, two UAVs crossing in one view) and die after ``max_misses`` consecutive
+misses or ``max_coast_time`` seconds without a hit, or when their position
+uncertainty passes ``max_sigma``. Tentative tracks die when their first N steps
+did not confirm them, or as soon as M hits in those steps are out of reach. Either dies when its filtered speed breaks the speed limit
+beyond its own uncertainty (a false target, NIR landing paper sec. 3.5).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .track import Track
+
+
+class MissDeleter:
+    """Decides which tracks to drop after a step."""
+
+    def __init__(
+        self,
+        max_misses: int,
+        max_coast_time: float,
+        max_sigma: float,
+        max_speed: float,
+        confirm_hits: int,
+        confirm_window: int,
+    ) -> None:
+        self.max_misses = int(max_misses)
+        self.max_coast_time = float(max_coast_time)
+        self.max_sigma = float(max_sigma)
+        self.max_speed = float(max_speed)
+        self.m = int(confirm_hits)
+        self.n = int(confirm_window)
+
+    def reason(self, track: Track) -> str | None:
+        """Why ``track`` should be deleted now (``None`` to keep it)."""
+        speed = float(np.linalg.norm(track.x[3:]))
+        sigma_v = float(np.sqrt(max(np.trace(track.P[3:, 3:]), 0.0) / 3.0))
+        if track.hits >= 2 and speed > self.max_speed + 3.0 * sigma_v:
+            return f"speed {speed:.1f} m/s above the limit"
+        if track.confirmed:
+            if track.misses > self.max_misses:
+                return f"{track.misses} consecutive misses"
+            if track.stamp - track.last_hit > self.max_coast_time:
+                return f"coasted {track.stamp - track.last_hit:.2f} s"
+            if track.sigma > self.max_sigma:
+                return f"uncertainty {track.sigma:.2f} m"
+            return None
+        # Tentative: it has its first N steps to collect M hits that move like a UAV.
+        if len(track.window) >= self.n:
+            return "not confirmed within N steps"
+        if sum(track.window) + (self.n - len(track.window)) < self.m:
+            return "cannot reach M of N"
+        return None
+
+    def delete(self, tracks: list[Track]) -> tuple[list[Track], list[Track]]:
+        """Split ``tracks`` into (kept, deleted)."""
+        kept, dead = [], []
+        for track in tracks:
+            (dead if self.reason(track) is not None else kept).append(track)
+        return kept, dead

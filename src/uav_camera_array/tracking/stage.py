@@ -1,0 +1,135 @@
+"""The tracker stage as the tracker node runs it: observations in, tracks out.
+
+It triangulates each multi-view group of an :class:`~..types.Observations`
+(N-view DLT + LM with robust view rejection, :mod:`..triangulation`), keeps the
+points whose reprojection error is within bounds, and steps the
+:class:`~.tracker.Tracker` with them and their covariances.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from ..config import from_parameters, param
+from ..selection import SelectionParams
+from ..triangulation import Triangulation, TriangulationParams, triangulate
+from ..types import Observations, TrackSet
+from .tracker import Tracker, TrackingError, TrackingParams
+
+
+@dataclass(frozen=True)
+class TriangulationSettings(TriangulationParams):
+    """How the tracker stage triangulates the groups (``tracker`` node, ``triangulation.*``)."""
+
+    sigma_px: float = param(
+        0.5, "1-sigma detection noise (px); scales the triangulation covariance", min=1e-6
+    )
+    robust: bool = param(True, "drop a view whose residual is far above the rest and re-solve")
+    max_rms_px: float = param(
+        3.0, "groups whose RMS reprojection error exceeds this (px) are dropped", min=0.0
+    )
+
+
+@dataclass(frozen=True)
+class TrackerStageParams(TrackingParams):
+    """Everything the ``tracker`` node reads: the tracking rules, triangulation and target selection."""
+
+    triangulation: TriangulationSettings = param(
+        TriangulationSettings(), "triangulation of the groups"
+    )
+    selection: SelectionParams = param(
+        SelectionParams(), "which track goes to /uav/pose (selection module)"
+    )
+
+
+class TrackerStage:
+    """Triangulate each frame set's groups, then :meth:`Tracker.step`."""
+
+    Params = TrackerStageParams
+
+    def __init__(
+        self, rig: Any, params: TrackerStageParams | Mapping[str, Any] | None = None
+    ) -> None:
+        """``rig``: a :class:`~..calibration.io.Rig` (anything with ``cameras``).
+
+        Raises ConfigError for bad parameters, TrackingError for contradicting ones.
+        """
+        if params is None:
+            p = TrackerStageParams()
+        elif isinstance(params, TrackerStageParams):
+            p = params
+        elif isinstance(params, TrackingParams):
+            p = TrackerStageParams(
+                **{f.name: getattr(params, f.name) for f in fields(TrackingParams)}
+            )
+        else:
+            p = from_parameters(TrackerStageParams, params, "tracker")
+        self.params = p
+        self.cameras = list(rig.cameras)
+        self.tracker = Tracker(p)
+        self.last_triangulation = None
+        self.last_groups = np.zeros(0, np.int64)
+        self.framesets = 0
+        self.points = 0
+        self.rms_sum = 0.0
+
+    def triangulate(self, obs: Observations) -> Triangulation | None:
+        """The :class:`~..triangulation.Triangulation` of ``obs``'s groups (None if there are none)."""
+        if len(obs) == 0:
+            return None
+        groups, point = np.unique(obs.group, return_inverse=True)
+        s = self.params.triangulation
+        tri = triangulate(
+            self.cameras,
+            point.astype(np.int64),
+            obs.camera.astype(np.int64),
+            obs.uv,
+            n_points=int(groups.size),
+            sigma_px=s.sigma_px,
+            robust=s.robust,
+            params=s,
+        )
+        self.last_groups = groups
+        return tri
+
+    def accepted(self, tri: Triangulation) -> np.ndarray:
+        """(P,) which triangulated points go to the tracker."""
+        s = self.params.triangulation
+        return (
+            np.asarray(tri.valid, bool)
+            & (np.asarray(tri.rms) <= s.max_rms_px)
+            & (np.asarray(tri.n_views) >= s.min_views)
+        )
+
+    def push(self, obs: Observations) -> TrackSet:
+        """Track one frame set's observations; returns the tracks at ``obs.stamp``.
+
+        Raises TrackingError when ``obs`` is older than the previous frame set.
+        """
+        tri = self.triangulate(obs)
+        self.last_triangulation = tri
+        self.framesets += 1
+        if tri is None:
+            return self.tracker.step(obs.stamp, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+        ok = self.accepted(tri)
+        self.points += int(ok.sum())
+        self.rms_sum += float(np.sum(np.asarray(tri.rms)[ok]))
+        return self.tracker.step(
+            obs.stamp, np.asarray(tri.points)[ok], np.asarray(tri.covariance)[ok]
+        )
+
+    def predict(self, stamp: float) -> np.ndarray:
+        """Confirmed tracks' positions (K, 3) at ``stamp``, for the associator's ghost resolution."""
+        return self.tracker.predict(stamp)[1]
+
+    @property
+    def mean_rms(self) -> float:
+        """Mean RMS reprojection error (px) of the points passed to the tracker so far."""
+        return self.rms_sum / self.points if self.points else float("nan")
+
+
+__all__ = ["TrackerStage", "TrackerStageParams", "TriangulationSettings", "TrackingError"]

@@ -1,0 +1,216 @@
+"""The multi-UAV tracker: associate, update, predict the rest, delete, initiate.
+
+Each step is a named component (Stone Soup's separation): the
+:class:`~.predictor.ConstantVelocityPredictor`, the
+:class:`~.dataassociator.GNNAssociator` (NIR landing paper eqs. 11-12), the
+:class:`~.updater.KalmanUpdater`, the :class:`~.initiator.MofNInitiator` and the
+:class:`~.deleter.MissDeleter`. :class:`Tracker` is only the loop that calls them;
+swapping a policy is a constructor argument.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import param
+from ..errors import UserError
+from ..types import TrackSet
+from .dataassociator import METRICS, GNNAssociator
+from .deleter import MissDeleter
+from .initiator import MofNInitiator, MotionValidator
+from .predictor import ConstantVelocityPredictor
+from .track import Track
+from .updater import KalmanUpdater
+
+
+class TrackingError(UserError, ValueError):
+    """The tracker was fed something it cannot use (time going back, bad shapes)."""
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    """Motion limits, gating and track-life rules of the 3D tracker (node ``tracker``)."""
+
+    max_speed: float = param(
+        40.0, "fastest UAV to track (m/s); faster candidates are false targets", min=0.1
+    )
+    max_acceleration: float = param(
+        20.0, "largest UAV acceleration (m/s^2); sets the process noise (sigma = max / 2)", min=0.01
+    )
+    max_turn_deg: float = param(
+        60.0, "largest heading change within one confirmation window (deg)", min=0.0, max=180.0
+    )
+    metric: str = param(
+        "mahalanobis", "3D association distance: mahalanobis or euclidean (eq. 11)", choices=METRICS
+    )
+    gate_mahalanobis: float = param(
+        16.27,
+        "gate on the squared Mahalanobis distance (chi-square, 3 dof; 16.27 = 99.9 %)",
+        min=0.1,
+    )
+    gate_euclidean: float = param(
+        1.0, "gate on the Euclidean distance (m) when metric = euclidean", min=0.0
+    )
+    confirm_hits: int = param(3, "M: hits needed to confirm a tentative track", min=1)
+    confirm_window: int = param(5, "N: steps within which the M hits must come", min=1)
+    max_misses: int = param(
+        30, "K: consecutive misses after which a confirmed track is deleted", min=0
+    )
+    max_coast_time: float = param(
+        1.0, "longest time (s) a confirmed track coasts without a hit", min=0.0
+    )
+    max_sigma: float = param(
+        3.0, "delete a track whose 1-sigma position uncertainty exceeds this (m)", min=0.0
+    )
+    birth_exclusion: float = param(
+        0.5, "no new track within this distance (m) of an existing one", min=0.0
+    )
+    initial_speed_sigma: float = param(
+        0.0, "1-sigma speed of a newborn track (m/s); 0 = max_speed / 2", min=0.0
+    )
+    min_measurement_sigma: float = param(
+        0.002,
+        "floor on the per-axis measurement sigma (m), for triangulations that claim too much",
+        min=0.0,
+    )
+    report_tentative: bool = param(
+        False, "include tentative tracks in the output (confirmed flag False)"
+    )
+
+
+class Tracker:
+    """Multi-target tracker over triangulated points, one :meth:`step` per frame set."""
+
+    def __init__(
+        self,
+        params: TrackingParams | None = None,
+        *,
+        predictor: ConstantVelocityPredictor | None = None,
+        associator: GNNAssociator | None = None,
+        updater: KalmanUpdater | None = None,
+        initiator: MofNInitiator | None = None,
+        deleter: MissDeleter | None = None,
+    ) -> None:
+        """Raises TrackingError when the parameters contradict each other (M > N)."""
+        p = params or TrackingParams()
+        if p.confirm_hits > p.confirm_window:
+            raise TrackingError(
+                f"tracker: confirm_hits ({p.confirm_hits}) exceeds confirm_window ({p.confirm_window})"
+            )
+        self.params = p
+        self.predictor = predictor or ConstantVelocityPredictor(p.max_acceleration)
+        gate = p.gate_mahalanobis if p.metric == "mahalanobis" else p.gate_euclidean
+        self.associator = associator or GNNAssociator(p.metric, gate)
+        self.updater = updater or KalmanUpdater()
+        self.initiator = initiator or MofNInitiator(
+            p.confirm_hits,
+            p.confirm_window,
+            p.initial_speed_sigma or p.max_speed / 2.0,
+            p.birth_exclusion,
+            MotionValidator(p.max_speed, p.max_acceleration, p.max_turn_deg),
+        )
+        self.deleter = deleter or MissDeleter(
+            p.max_misses,
+            p.max_coast_time,
+            p.max_sigma,
+            p.max_speed,
+            p.confirm_hits,
+            p.confirm_window,
+        )
+        self.tracks: list[Track] = []
+        self.stamp: float | None = None
+        self.deleted = 0
+
+    # ------------------------------------------------------------------ the loop
+
+    def step(self, stamp: float, points: np.ndarray, covariances: np.ndarray) -> TrackSet:
+        """Advance every track to ``stamp`` with this frame set's points.
+
+        ``points`` (P, 3) world positions (rows with NaN are ignored),
+        ``covariances`` (P, 3, 3). Returns the tracks after the step (confirmed
+        only unless ``report_tentative``). Raises TrackingError if ``stamp`` is
+        earlier than the previous step or the shapes disagree.
+        """
+        z, R = self._measurements(stamp, points, covariances)
+        tracks = self.tracks
+        x, P = self._predict(tracks, stamp)
+
+        # 1. associate (confirmed tracks choose first)
+        tier = np.array([0 if t.confirmed else 1 for t in tracks], np.int64)
+        ti, pi, _ = self.associator.associate(x, P, z, R, tier)
+        # 2. update the associated tracks
+        xu, Pu = self.updater.update(x[ti], P[ti], z[pi], R[pi])
+        x[ti], P[ti] = xu, Pu
+        assigned = np.full(len(tracks), -1, np.int64)
+        assigned[ti] = pi
+        # 3. the rest keep their prediction (coast)
+        for k, track in enumerate(tracks):
+            track.x, track.P, track.stamp = x[k], P[k], stamp
+            j = int(assigned[k])
+            track.window.append(j >= 0)
+            if j >= 0:
+                track.hits += 1
+                track.misses = 0
+                track.last_hit = stamp
+                track.history.append((stamp, z[j].copy(), float(np.sqrt(np.trace(R[j]) / 3.0))))
+            else:
+                track.misses += 1
+        self.initiator.confirm(tracks)
+        # 4. delete
+        kept, dead = self.deleter.delete(tracks)
+        kept = [t for t in kept if not self.initiator.implausible(t)]
+        self.deleted += len(tracks) - len(kept)
+        # 5. initiate from what no track explained
+        free = np.ones(z.shape[0], bool)
+        free[pi] = False
+        occupied = np.array([t.x[:3] for t in kept]).reshape(-1, 3)
+        kept.extend(self.initiator.initiate(stamp, z[free], R[free], occupied))
+        self.tracks = kept
+        self.stamp = stamp
+        return self.track_set()
+
+    # ------------------------------------------------------------------ queries
+
+    def track_set(self) -> TrackSet:
+        """The current tracks as a :class:`TrackSet` (at the last step's stamp)."""
+        report = self.params.report_tentative
+        out = tuple(t.estimate() for t in self.tracks if t.confirmed or report)
+        return TrackSet(float(self.stamp if self.stamp is not None else 0.0), out)
+
+    def predict(self, stamp: float) -> tuple[np.ndarray, np.ndarray]:
+        """Ids (K,) and positions (K, 3) of the confirmed tracks extrapolated to ``stamp``.
+
+        For the associator's ghost resolution; does not change the tracker.
+        """
+        live = [t for t in self.tracks if t.confirmed]
+        if not live:
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+        ids = np.array([t.track_id for t in live], np.int64)
+        pos = np.array([t.x[:3] + t.x[3:] * (stamp - t.stamp) for t in live])
+        return ids, pos
+
+    # ------------------------------------------------------------------ internals
+
+    def _measurements(self, stamp: float, points, covariances) -> tuple[np.ndarray, np.ndarray]:
+        if self.stamp is not None and stamp < self.stamp:
+            raise TrackingError(f"tracker: stamp {stamp!r} goes back from {self.stamp!r}")
+        z = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        R = np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)
+        if R.shape[0] != z.shape[0]:
+            raise TrackingError(f"tracker: {z.shape[0]} points but {R.shape[0]} covariances")
+        ok = np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2))
+        z, R = z[ok], R[ok]
+        floor = self.params.min_measurement_sigma**2
+        if floor > 0 and z.shape[0]:
+            R = R + np.eye(3) * floor
+        return z, R
+
+    def _predict(self, tracks: list[Track], stamp: float) -> tuple[np.ndarray, np.ndarray]:
+        if not tracks:
+            return np.zeros((0, 6)), np.zeros((0, 6, 6))
+        x = np.array([t.x for t in tracks])
+        P = np.array([t.P for t in tracks])
+        dt = np.array([stamp - t.stamp for t in tracks])
+        return self.predictor.predict(x, P, dt)

@@ -482,6 +482,10 @@ class Uplink:
     # ------------------------------------------------------------------ conversion
 
     def _prepare(self, est: TrackEstimate) -> _Prepared | None:
+        with np.errstate(invalid="ignore", over="ignore"):
+            return self._prepare_finite(est)
+
+    def _prepare_finite(self, est: TrackEstimate) -> _Prepared | None:
         p = self.params
         pos = ENU_TO_NED @ est.position
         vel = ENU_TO_NED @ est.velocity

@@ -18,6 +18,7 @@ from uav_camera_array.capture import (
     CaptureParams,
     ImageFolderSource,
     ReopenParams,
+    SimulatorSource,
     V4L2Source,
     VideoFileSource,
     decode_v4l2,
@@ -401,5 +402,40 @@ def test_source_strings_name_their_kind(tmp_path: Path, video: Path):
     assert parse_source(str(tmp_path)) == ("images", str(tmp_path))
     with pytest.raises(CaptureError, match="rtsp"):
         parse_source("rtsp://camera/stream")
-    with pytest.raises(CaptureError, match="simulator"):
-        make_source("cam0", "sim", CaptureParams())
+    assert isinstance(make_source("cam0", "sim:x.yaml", CaptureParams()), SimulatorSource)
+
+
+SCENARIO = """
+name: capture_test
+duration: 1.0
+seed: 3
+scene: {mode: nir, background: 2, read_noise: 0.5, psf_sigma: 1.0}
+cameras:
+  - {name: cam0, model: plumb_bob, resolution: [160, 120], fov_deg: 60, rate: 20,
+     position: [0, -40, 1], look_at: [0, 0, 10]}
+uavs:
+  - id: 1
+    circle: {center: [0, 0, 10], radius: 3, speed: 2, start: 0, end: 10}
+    lamp: 20000
+"""
+
+
+def test_simulator_renders_the_scenario_camera_at_its_rate(tmp_path: Path):
+    path = tmp_path / "scenario.yaml"
+    path.write_text(SCENARIO)
+    clock = FakeClock()
+    src = SimulatorSource("cam0", path, clock=clock, sleep=clock.sleep)
+    src.open()
+    frames = [src.read() for _ in range(25)]  # 1 s at 20 Hz, then it loops
+    src.close()
+    assert src.settings["fps"] == 20.0 and (src.settings["width"], src.settings["height"]) == (160, 120)
+    np.testing.assert_allclose(np.diff([f.stamp for f in frames]), 0.05, atol=1e-9)
+    # The lamp is the brightest thing in a dark frame.
+    assert all(f.image.max() > 10 * max(np.median(f.image), 1) for f in frames)
+
+
+def test_simulator_without_the_camera_names_it(tmp_path: Path):
+    path = tmp_path / "scenario.yaml"
+    path.write_text(SCENARIO)
+    with pytest.raises(CaptureError, match="cam7"):
+        SimulatorSource("cam7", path).open()

@@ -118,7 +118,9 @@ class CaptureParams:
     folder_fps: float = param(
         30.0, "frame rate of image folders whose file names are not stamps, Hz", min=0.1
     )
-    frame_id_suffix: str = param("_optical", "frame_id of a camera's images: <camera><suffix>")
+    publish_compressed: bool = param(
+        False, "also publish /<camera>/image_raw/compressed (PNG), e.g. to record bags remotely"
+    )
     reopen: ReopenParams = param(ReopenParams(), "reopening failed cameras")
     diagnostics_period: float = param(1.0, "period of /diagnostics, s", min=0.05)
 
@@ -589,6 +591,111 @@ def _as_float(text: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
+# --------------------------------------------------------------------------- simulator
+
+
+def default_scenario() -> Path:
+    """The package's default simulator scenario (``config/scenarios/default.yaml``, or the
+    first scenario there). Raises :class:`CaptureError` when the package has none."""
+    from .pipeline import find_data
+
+    folder = find_data("config", "scenarios")
+    if folder is not None:
+        preferred = folder / "default.yaml"
+        found = [preferred] if preferred.is_file() else sorted(folder.glob("*.yaml"))
+        if found:
+            return found[0]
+    raise CaptureError("sim: the package has no config/scenarios/*.yaml; name one (sim:FILE.yaml)")
+
+
+class SimulatorSource:
+    """One camera of a simulator scenario, rendered live and paced at the camera's rate.
+
+    The images are those ``uav-camera-array simulate`` writes for the same scenario
+    (same per-camera random streams); with ``loop`` the flight starts over at its end.
+    Stamps are the node clock at each exposure, like a live camera's.
+    """
+
+    def __init__(
+        self,
+        camera: str,
+        scenario: str | Path | None = None,
+        rate: float = 1.0,
+        loop: bool = True,
+        stamp_offset: float = 0.0,
+        clock: Callable[[], float] = time.time,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self.camera = camera
+        self.scenario_path = Path(scenario) if scenario else None
+        self.description = f"sim:{self.scenario_path or 'default'}"
+        self.loop = loop
+        self.stamp_offset = stamp_offset
+        self.pacer = Pacer(clock, sleep, rate)
+        self.settings: dict[str, Any] = {}
+        self.warnings: list[str] = []
+        self._renderer: Any = None
+        self._k = 0
+        self._seq = 0
+        self._offset = 0.0
+
+    def open(self) -> None:
+        """Load the scenario and set up the camera's renderer.
+
+        Raises :class:`CaptureError` when the scenario cannot be read or lacks the camera.
+        """
+        from .sim.render import CameraRenderer
+        from .sim.scenario import load_scenario
+
+        path = self.scenario_path or default_scenario()
+        try:
+            scenario = load_scenario(path)
+            spec = scenario.camera(self.camera)
+        except UserError as exc:
+            raise CaptureError(f"{self.camera}: sim:{path}: {exc}") from exc
+        index = [c.name for c in scenario.cameras].index(self.camera)
+        # The same per-camera random streams as sim.record.simulate: identical images.
+        seeds = np.random.SeedSequence(scenario.seed).spawn(2 * len(scenario.cameras) + 1)
+        self._scenario, self._spec = scenario, spec
+        self._renderer = CameraRenderer(
+            spec, scenario.scene, np.random.default_rng(seeds[2 * index + 1])
+        )
+        self._trajectories = [u.trajectory for u in scenario.uavs]
+        self.settings = {
+            "width": spec.intrinsics.width,
+            "height": spec.intrinsics.height,
+            "fps": float(spec.rate),
+            "pixel_format": "GREY" if scenario.scene.bits == 8 else "Y16",
+            "scenario": str(path),
+        }
+        if self._seq:
+            self.pacer.restart()
+
+    def read(self) -> Frame | None:
+        """The next rendered frame when it is due; None at the end unless looping."""
+        from .sim.trajectory import sample
+
+        if self._renderer is None:
+            raise CaptureError(f"{self.camera}: {self.description} is not open")
+        spec, scenario = self._spec, self._scenario
+        t = spec.phase + self._k / spec.rate
+        if t > scenario.duration:
+            if not self.loop:
+                return None
+            self._offset += t - spec.phase
+            self._k = 0
+            t = spec.phase
+        self._k += 1
+        pos, _, active = sample(self._trajectories, np.array([t]))
+        image, _ = self._renderer.render(t, pos[:, 0], active[:, 0], scenario.uavs)
+        stamp = self.pacer.due(self._offset + t)
+        self._seq += 1
+        return Frame(self.camera, to_mono(image), stamp + self.stamp_offset, self._seq)
+
+    def close(self) -> None:
+        self._renderer = None
+
+
 # --------------------------------------------------------------------------- health and retry
 
 
@@ -791,8 +898,8 @@ def make_source(
 ) -> Source:
     """Build the source a ``sources`` entry names for ``camera``.
 
-    ``simulator(camera, scenario)`` builds simulator sources (the node passes one
-    bound to the rig); raises :class:`CaptureError` for a ``sim`` source without it.
+    ``simulator(camera, scenario)``, if given, builds the simulator sources instead of
+    :class:`SimulatorSource`. Raises :class:`CaptureError` for an unknown source kind.
     """
     kind, target = parse_source(text)
     if kind == "v4l2":
@@ -824,11 +931,11 @@ def make_source(
             clock,
             sleep,
         )
-    if simulator is None:
-        raise CaptureError(
-            f"{camera}: source {text!r} needs the simulator, which is not available here"
-        )
-    return simulator(camera, target)
+    if simulator is not None:
+        return simulator(camera, target)
+    return SimulatorSource(
+        camera, target or None, params.rate, True, params.stamp_offset, clock, sleep
+    )
 
 
 class CaptureArray:

@@ -217,30 +217,35 @@ def _fisheye_theta_d(D: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.n
 
 def _pinhole_distort(
     c: np.ndarray, x: np.ndarray, y: np.ndarray, jacobian: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
     """OpenCV's radial (rational) + tangential distortion of normalised (x, y).
 
-    Returns ``xd, yd`` and, if asked, the (N, 2, 2) Jacobian d(xd, yd)/d(x, y).
+    Returns ``xd, yd`` and, if asked, the entries ``(j00, j01 = j10, j11)`` of the
+    symmetric Jacobian d(xd, yd)/d(x, y), as separate arrays (cheaper than an
+    (N, 2, 2) stack in the Newton loop).
     """
     k1, k2, p1, p2, k3, k4, k5, k6 = c
-    r2 = x * x + y * y
-    num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-    radial = num / den
-    xy = x * y
-    xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    rational = bool(k4 or k5 or k6)
+    if rational:
+        den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        num = radial
+        radial = num / den
+    xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x2)
+    yd = y * radial + p1 * (r2 + 2 * y2) + 2 * p2 * xy
     if not jacobian:
         return xd, yd, None
-    dnum = k1 + r2 * (2 * k2 + r2 * 3 * k3)
-    dden = k4 + r2 * (2 * k5 + r2 * 3 * k6)
-    drad = (dnum * den - num * dden) / (den * den)  # d radial / d r2
-    J = np.empty(x.shape + (2, 2))
-    J[..., 0, 0] = radial + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x
-    J[..., 0, 1] = 2 * xy * drad + 2 * p1 * x + 2 * p2 * y
-    J[..., 1, 0] = 2 * xy * drad + 2 * p1 * x + 2 * p2 * y
-    J[..., 1, 1] = radial + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x
-    return xd, yd, J
+    drad = k1 + r2 * (2 * k2 + r2 * 3 * k3)  # d radial / d r2
+    if rational:
+        dden = k4 + r2 * (2 * k5 + r2 * 3 * k6)
+        drad = (drad * den - num * dden) / (den * den)
+    t = 2 * drad
+    j00 = radial + x2 * t + 2 * p1 * y + 6 * p2 * x
+    j01 = xy * t + 2 * (p1 * x + p2 * y)
+    j11 = radial + y2 * t + 6 * p1 * y + 2 * p2 * x
+    return xd, yd, (j00, j01, j11)
 
 
 @dataclass(frozen=True, eq=False)
@@ -464,13 +469,15 @@ class Camera:
                 xd, yd, Jn = _pinhole_distort(intr.radial8, x, y, jacobian)
                 if jacobian:
                     assert Jn is not None
+                    j00, j01, j11 = Jn
                     # Jn @ d(x, y)/d X_cam, with d(x, y)/d X_cam = [[1, 0, -x], [0, 1, -y]] / Z
                     Jd = np.empty(X.shape + (2, 3))
-                    Jd[:, :, 0] = Jn[:, :, 0] * iz[:, None]
-                    Jd[:, :, 1] = Jn[:, :, 1] * iz[:, None]
-                    Jd[:, :, 2] = (
-                        -(Jn[:, :, 0] * x[:, None] + Jn[:, :, 1] * y[:, None]) * iz[:, None]
-                    )
+                    Jd[:, 0, 0] = j00 * iz
+                    Jd[:, 0, 1] = j01 * iz
+                    Jd[:, 0, 2] = -(j00 * x + j01 * y) * iz
+                    Jd[:, 1, 0] = j01 * iz
+                    Jd[:, 1, 1] = j11 * iz
+                    Jd[:, 1, 2] = -(j01 * x + j11 * y) * iz
                 else:
                     Jd = None
         uv = np.empty(X.shape + (2,))
@@ -540,23 +547,30 @@ class Camera:
         if not np.any(c):
             return xd.copy(), yd.copy()
         x, y = xd.copy(), yd.copy()
+        # Iterate only the pixels still moving: most converge in 3-4 steps, the edges later.
+        active = np.flatnonzero(np.isfinite(xd) & np.isfinite(yd))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             for _ in range(_NEWTON_MAX_ITER):
-                fx_, fy_, J = _pinhole_distort(c, x, y, True)
-                assert J is not None
-                ex, ey = fx_ - xd, fy_ - yd
-                det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-                sx = (J[:, 1, 1] * ex - J[:, 0, 1] * ey) / det
-                sy = (J[:, 0, 0] * ey - J[:, 1, 0] * ex) / det
-                x -= sx
-                y -= sy
-                step = np.abs(sx) + np.abs(sy)
-                if not np.any(step > 1e-15 * (1 + np.abs(x) + np.abs(y))):
+                if active.size == 0:
                     break
+                xa, ya = x[active], y[active]
+                fx_, fy_, J = _pinhole_distort(c, xa, ya, True)
+                assert J is not None
+                j00, j01, j11 = J
+                ex, ey = fx_ - xd[active], fy_ - yd[active]
+                det = j00 * j11 - j01 * j01
+                sx = (j11 * ex - j01 * ey) / det
+                sy = (j00 * ey - j01 * ex) / det
+                xa -= sx
+                ya -= sy
+                x[active] = xa
+                y[active] = ya
+                moving = np.abs(sx) + np.abs(sy) > 1e-15 * (1 + np.abs(xa) + np.abs(ya))
+                active = active[moving]
             fx_, fy_, J = _pinhole_distort(c, x, y, True)
             assert J is not None
             err = np.hypot(fx_ - xd, fy_ - yd)
-            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+            det = J[0] * J[2] - J[1] * J[1]
         bad = ~(err <= 1e-10 * (1 + np.hypot(xd, yd))) | ~(det > 0)
         x[bad] = np.nan
         y[bad] = np.nan

@@ -264,10 +264,26 @@ class _Lane:
         self.rig = rig
         self.detectors = {name: make_detector(detector_params) for name in cameras}
 
-    def run(self, camera: str, stamp: float, msg: Any) -> FrameResult:
-        from .messages import image_from_msg
+    def run(self, camera: str, stamp: float, msg: Any, msgtype: str | None = None) -> FrameResult:
+        """Deserialise (when given CDR bytes and ``msgtype``), decode, check size, detect.
+
+        Never raises for bad data: the frame comes back with ``problem`` set
+        (``"deserialize"``, ``"decode"`` or ``"size"``) and the reason.
+        """
+        from .messages import image_from_msg, rosbags_types, stamp_from_msg
 
         t0 = time.perf_counter()
+        if msgtype is not None:
+            try:
+                msg = rosbags_types().typestore.deserialize_cdr(msg, msgtype)
+                stamp = stamp_from_msg(msg.header.stamp)
+            except Exception as exc:  # noqa: BLE001 - any deserialiser failure is one bad message
+                reason = (
+                    str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                )
+                return FrameResult(
+                    camera, stamp, None, time.perf_counter() - t0, 0.0, "deserialize", reason
+                )
         try:
             image = image_from_msg(msg)
         except (UserError, ValueError) as exc:
@@ -292,9 +308,9 @@ def _process_init(rig, detector_params, cameras) -> None:
     _PROCESS_LANE = _Lane(rig, detector_params, cameras)
 
 
-def _process_run(camera: str, stamp: float, msg: Any) -> FrameResult:
+def _process_run(camera: str, stamp: float, msg: Any, msgtype: str | None) -> FrameResult:
     assert _PROCESS_LANE is not None, "worker process not initialised"
-    return _PROCESS_LANE.run(camera, stamp, msg)
+    return _PROCESS_LANE.run(camera, stamp, msg, msgtype)
 
 
 class _Done:
@@ -360,17 +376,24 @@ class DetectionLanes:
                 for g in groups
             ]
 
-    def submit(self, camera: str, stamp: float, msg: Any) -> list[FrameResult]:
-        """Queue a frame's image message; returns frames that had to be collected to make room."""
+    def submit(
+        self, camera: str, stamp: float, msg: Any, msgtype: str | None = None
+    ) -> list[FrameResult]:
+        """Queue a frame's image message (or its CDR bytes with ``msgtype``).
+
+        Returns the frames that had to be collected to make room, in order.
+        """
         lane = self.lane_of[camera]
         if self.executor == "inline":
-            self._pending.append(_Done(self._lanes[0].run(camera, stamp, msg)))
+            self._pending.append(_Done(self._lanes[0].run(camera, stamp, msg, msgtype)))
         elif self.executor == "thread":
             self._pending.append(
-                self._pools[lane].submit(self._lanes[lane].run, camera, stamp, msg)
+                self._pools[lane].submit(self._lanes[lane].run, camera, stamp, msg, msgtype)
             )
         else:
-            self._pending.append(self._pools[lane].submit(_process_run, camera, stamp, msg))
+            self._pending.append(
+                self._pools[lane].submit(_process_run, camera, stamp, msg, msgtype)
+            )
         out = []
         while len(self._pending) > self.max_inflight:
             out.append(self._pending.popleft().result())
@@ -690,6 +713,7 @@ class _ReplayRun:
         self.executor = ""
         self._last_diag = -math.inf
         self._tf_written = False
+        self._image_topic = {cam: topic for topic, cam in plan.images.items()}
         for topic, msgtype in plan.unknown.items():
             self.stats.unknown_topics[topic] = _count_of(topics.get(topic))
             self.stats.warn(f"{bag}: topic {topic} ({msgtype}) is not a pipeline input; ignored")
@@ -736,15 +760,7 @@ class _ReplayRun:
                     if progress is not None
                     else bool(getattr(self.stream, "isatty", lambda: False)())
                 )
-                try:
-                    self._stream(reader, lanes, show)
-                finally:
-                    self.stats.undeserializable = reader.stats.skipped
-                    if reader.stats.skipped:
-                        self.stats.warn(
-                            f"{self.bag}: {reader.stats.skipped} message(s) did not deserialize and were "
-                            f"skipped (first: {reader.stats.warnings[0] if reader.stats.warnings else '?'})"
-                        )
+                self._stream(reader, lanes, show)
         except BaseException as exc:  # noqa: BLE001 - kept, outputs closed, re-raised by replay()
             self.error = exc
         finally:
@@ -762,24 +778,32 @@ class _ReplayRun:
         ) as bar:
             bar.live = show
             t_read = time.perf_counter()
-            for m in reader.messages():
+            # Raw CDR: image messages are deserialised in the lane that decodes and
+            # detects them, off the thread that reads, associates and tracks.
+            for m in reader.messages(raw=True):
                 read.add(time.perf_counter() - t_read)
                 stats.messages[m.topic] += 1
                 if m.topic in plan.images:
-                    stamp = msg.stamp_from_msg(m.msg.header.stamp)
-                    stats.stamp(stamp)
-                    for fr in lanes.submit(plan.images[m.topic], stamp, m.msg):
+                    stats.stamp(m.stamp)
+                    for fr in lanes.submit(plan.images[m.topic], m.stamp, m.msg, m.msgtype):
                         self._frame(fr)
                 elif m.topic in plan.detections:
-                    frame = msg.detections_from_msg(m.msg, plan.detections[m.topic])
-                    stats.stamp(frame.stamp)
-                    lanes.put(FrameResult(frame.camera, frame.stamp, frame.detections))
-                elif m.topic == plan.truth:
-                    ts = msg.tracks_from_msg(m.msg, TRUTH_TOPIC)
-                    self.truth_rows.extend(
-                        (ts.stamp, t.track_id, *t.position, *t.velocity) for t in ts.tracks
+                    cam = plan.detections[m.topic]
+                    decoded = self._deserialize(reader, m)
+                    frame = self._convert(
+                        m, lambda d, c=cam: msg.detections_from_msg(d, c), decoded
                     )
-                    stats.truth_rows += len(ts)
+                    if frame is not None:
+                        stats.stamp(frame.stamp)
+                        lanes.put(FrameResult(frame.camera, frame.stamp, frame.detections))
+                elif m.topic == plan.truth:
+                    decoded = self._deserialize(reader, m)
+                    ts = self._convert(m, lambda d: msg.tracks_from_msg(d, TRUTH_TOPIC), decoded)
+                    if ts is not None:
+                        self.truth_rows.extend(
+                            (ts.stamp, t.track_id, *t.position, *t.velocity) for t in ts.tracks
+                        )
+                        stats.truth_rows += len(ts)
                 for fr in lanes.ready():
                     self._frame(fr)
                 bar.update(1, sim_time=stats.last_stamp)
@@ -794,11 +818,37 @@ class _ReplayRun:
             if stats.last_stamp is not None:
                 self._diagnostics(stats.last_stamp)
 
+    def _deserialize(self, reader, m) -> Any:
+        """The message of a raw record, or None (skipped and counted) if it does not deserialise."""
+        try:
+            return reader.deserialize(m.msg, m.msgtype)
+        except UserError as exc:
+            self._bad_message(m.topic, str(exc))
+            return None
+
+    def _convert(self, m, convert: Callable[[Any], Any], decoded: Any) -> Any:
+        """``convert(decoded)``, or None (skipped and counted) if the message is not convertible."""
+        if decoded is None:
+            return None
+        try:
+            return convert(decoded)
+        except (UserError, ValueError) as exc:
+            self._bad_message(m.topic, str(exc))
+            return None
+
+    def _bad_message(self, topic: str, reason: str) -> None:
+        self.stats.undeserializable += 1
+        if self.stats.undeserializable <= 3:
+            self.stats.warn(f"{self.bag}: {topic}: message skipped: {_one_line_text(reason)}")
+
     # ------------------------------------------------------------------ stages
 
     def _frame(self, result: FrameResult) -> None:
         """One camera frame (detected, or dropped) into the associator and the outputs."""
         stats, out = self.stats, self.outputs
+        if result.problem == "deserialize":
+            self._bad_message(self._image_topic[result.camera], result.message)
+            return
         if result.problem is not None:
             counter = stats.size_mismatch if result.problem == "size" else stats.decode_failed
             if counter[result.camera] == 0:
@@ -966,6 +1016,11 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
     return str(obj)
+
+
+def _one_line_text(text: str) -> str:
+    lines = str(text).strip().splitlines()
+    return lines[0] if lines else ""
 
 
 def _one_line(exc: BaseException) -> str:

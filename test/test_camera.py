@@ -361,3 +361,26 @@ def test_arrays_must_be_n_by_3_or_n_by_2():
         cam.project_camera(np.zeros(3))
     with pytest.raises(CameraError, match=r"cam0: bearings: expected an \(N, 2\)"):
         cam.bearings(np.zeros((4, 3)))
+
+
+def test_fisheye_round_trip_over_a_240_degree_field():
+    rng = np.random.default_rng(SEED)
+    cam = Camera("c", make_intrinsics("equidistant"), random_pose(rng))
+    assert cam.intrinsics.max_theta > np.radians(120.0)
+    Xc = sample_camera_points(rng, "equidistant", 5000, max_theta=np.radians(120.0))
+    assert np.mean(Xc[:, 2] < 0) > 0.2  # a good share of the rays point behind the lens
+    Xw = cam.camera_to_world(Xc)
+    np.testing.assert_allclose(cam.bearings(cam.project(Xw)), geometry.unit(Xc), rtol=0, atol=1e-12)
+    origin, d = cam.rays(cam.project(Xw))
+    np.testing.assert_allclose(d, geometry.unit(Xw - origin), rtol=0, atol=1e-12)
+
+
+def test_undistortion_returns_the_ray_inside_the_fold_and_nan_beyond_its_image():
+    # r_d(r) = r (1 - 0.5 r^2) rises to r_d = 0.544 at r = sqrt(2/3), then folds back.
+    intr = Intrinsics.create(4000, 4000, 1000.0, model="plumb_bob", D=[-0.5, 0, 0, 0, 0])
+    cam = Camera("c", intr, Pose(np.zeros(3), np.eye(3)))
+    r_inner = 0.6
+    uv = cam.project_camera(np.array([[r_inner, 0.0, 1.0]]))
+    np.testing.assert_allclose(cam.normalized(uv), [[r_inner, 0.0]], atol=1e-14)
+    beyond = np.array([[intr.cx + 1000.0 * 0.6, intr.cy]])  # r_d = 0.6 > 0.544: no ray
+    assert np.isnan(cam.bearings(beyond)).all() and np.isnan(cam.normalized(beyond)).all()

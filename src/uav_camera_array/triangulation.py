@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.sparse
 
 from .config import param
 from .errors import UserError
@@ -55,9 +56,10 @@ STATUS_NAMES = ("OK", "FEW_VIEWS", "BEHIND", "PARALLEL", "DIVERGED")
 # Marquardt damping stays in [_LAMBDA_MIN, _LAMBDA_MAX] (relative to diag(J^T J)).
 _LAMBDA_MIN = 1e-12
 _LAMBDA_MAX = 1e12
-# A point has not diverged if its last LM step is below this fraction of its range
-# even when it has not met the (much tighter) step tolerance by max_iterations.
-_LOOSE_STEP = 1e-6
+# A point has not diverged if its last LM step moved its projections by less than
+# this (px) even when it has not met the (much tighter) step tolerance by
+# max_iterations: it is then within a hundredth of a pixel of the optimum.
+_LOOSE_STEP_PX = 1e-2
 
 
 class TriangulationError(UserError, ValueError):
@@ -71,14 +73,15 @@ class TriangulationParams:
     max_iterations: int = param(
         20, "Levenberg-Marquardt iterations at most per solve", min=1, max=500
     )
-    step_tolerance: float = param(
-        1e-10,
-        "LM stops for a point when its step is below this fraction of its distance to its cameras",
-        min=1e-16,
-        max=1e-3,
+    step_tolerance_px: float = param(
+        1e-4,
+        "LM stops for a point when its next step would move its projections by less than "
+        "this, sqrt(dX^T J^T J dX) in px",
+        min=1e-12,
+        max=1.0,
     )
     initial_damping: float = param(
-        1e-3, "initial Marquardt damping, relative to diag(J^T J)", min=0.0, max=1e6
+        1e-6, "initial Marquardt damping, relative to diag(J^T J)", min=0.0, max=1e6
     )
     min_views: int = param(
         2, "fewest distinct cameras a point needs (status FEW_VIEWS below)", min=2, max=64
@@ -188,7 +191,7 @@ def triangulate(
             candidates = (status == OK) & (counts >= 3)
             if not candidates.any():
                 break
-            drop = prob.worst_outlier(candidates, inlier, X, thr)
+            drop = prob.worst_outlier(candidates, inlier, thr)
             if drop.size == 0:
                 break
             inlier[drop] = False
@@ -233,12 +236,60 @@ def triangulate_dlt(
 
 
 def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
-    """Sum the rows of ``values`` (L, ...) into ``n`` bins by ``index`` (L,)."""
-    flat = values.reshape(values.shape[0], -1)
-    out = np.empty((n, flat.shape[1]))
-    for k in range(flat.shape[1]):  # over matrix entries, not points
-        out[:, k] = np.bincount(index, weights=flat[:, k], minlength=n)
-    return out.reshape((n,) + values.shape[1:])
+    """Sum the rows of ``values`` (L, ...) into ``n`` bins by ``index`` (L,).
+
+    One sparse (n x L) indicator-matrix product for all columns at once: several
+    times faster than a ``np.bincount`` per column, and no Python loop over points.
+    """
+    L = index.shape[0]
+    flat = values.reshape(L, -1)
+    S = scipy.sparse.csc_matrix((np.ones(L), index, np.arange(L + 1)), shape=(n, L))
+    return np.asarray(S @ flat).reshape((n,) + values.shape[1:])
+
+
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _normal_equations(
+    local: np.ndarray, J: np.ndarray, r: np.ndarray | None, n: int
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per-point ``J^T J`` (n, 3, 3) and ``J^T r`` (n, 3) summed over sightings.
+
+    Only the six distinct entries of the symmetric matrix are formed and summed
+    (elementwise products; batched small matmuls are much slower in NumPy).
+    """
+    # Work on (2, 3, L) and (2, L) copies: products of strided columns of the
+    # (L, 2, 3) layout are several times slower than of contiguous rows.
+    Jt = np.ascontiguousarray(J.transpose(1, 2, 0))
+    a, b = Jt[0], Jt[1]
+    k = 6 if r is None else 9
+    cols = np.empty((k, J.shape[0]))
+    for m, (i, j) in enumerate(_UPPER):
+        np.multiply(a[i], a[j], out=cols[m])
+        cols[m] += b[i] * b[j]
+    if r is not None:
+        rt = np.ascontiguousarray(r.T)
+        for i in range(3):
+            np.multiply(a[i], rt[0], out=cols[6 + i])
+            cols[6 + i] += b[i] * rt[1]
+    u = _segment_sum(local, cols.T, n)
+    H = np.empty((n, 3, 3))
+    for m, (i, j) in enumerate(_UPPER):
+        H[:, i, j] = u[:, m]
+        H[:, j, i] = u[:, m]
+    g = u[:, 6:9] if r is not None else None
+    return H, g
+
+
+def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of two (L, k) arrays."""
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _quadratic(x: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """Batched ``x^T H x`` for (K, 3) and (K, 3, 3), written out (faster than einsum)."""
+    Hx = H[:, :, 0] * x[:, 0, None] + H[:, :, 1] * x[:, 1, None] + H[:, :, 2] * x[:, 2, None]
+    return _rowdot(Hx, x)
 
 
 def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -254,6 +305,30 @@ def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
         x = (np.linalg.pinv(Hs) @ bs[..., None])[..., 0]
     x[~good] = np.nan
     return x
+
+
+def _inverse_3x3(H: np.ndarray) -> np.ndarray:
+    """Batched inverse of symmetric (K, 3, 3) matrices by the adjugate; NaN where singular.
+
+    Written out elementwise: an order of magnitude faster than ``np.linalg.inv`` on
+    stacks of 3x3 matrices, and accurate to ``cond(H) * eps`` like it.
+    """
+    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+    d, e, f = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    det = a * A + b * B + c * C
+    inv = np.empty_like(H)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(det != 0, 1.0 / det, np.nan)
+        inv[:, 0, 0] = A * s
+        inv[:, 0, 1] = inv[:, 1, 0] = B * s
+        inv[:, 0, 2] = inv[:, 2, 0] = C * s
+        inv[:, 1, 1] = (a * f - c * c) * s
+        inv[:, 1, 2] = inv[:, 2, 1] = (b * c - a * e) * s
+        inv[:, 2, 2] = (a * d - b * b) * s
+    return inv
 
 
 class _Problem:
@@ -320,14 +395,27 @@ class _Problem:
             sel = np.flatnonzero(self.camera == c)
             self.ray[sel] = self.cameras[c].bearings(uv[sel]) @ self.R[c].T
         self.views_per_point = np.bincount(self.point, minlength=P)
+        # Sightings in camera order: every subset taken from it in order keeps each
+        # camera's rows contiguous, so the camera models see slices, not gathers.
+        self.by_camera = np.argsort(self.camera, kind="stable")
+        # Residuals and Jacobians at the current solution, where ``fresh``.
+        self.res = np.full((M, 2), np.nan)
+        self.jac = np.full((M, 2, 3), np.nan)
+        self.fresh = np.zeros(M, dtype=bool)
+
+    def select(self, mask: np.ndarray) -> np.ndarray:
+        """Indices of the sightings in ``mask`` (M,), in camera order."""
+        return self.by_camera[mask[self.by_camera]]
 
     # ------------------------------------------------------------ per-point tests
 
     def n_cameras(self, use: np.ndarray) -> np.ndarray:
         """(P,) number of distinct cameras among the used sightings of each point."""
         n_cam = len(self.cameras)
-        pairs = np.unique(self.point[use] * n_cam + self.camera[use])
-        return np.bincount(pairs // n_cam, minlength=self.n_points)
+        seen = np.bincount(
+            self.point[use] * n_cam + self.camera[use], minlength=self.n_points * n_cam
+        )
+        return (seen.reshape(self.n_points, n_cam) > 0).sum(axis=1)
 
     def parallax_deg(self, use: np.ndarray) -> np.ndarray:
         """(P,) twice the largest angle between a used ray and the rays' mean direction.
@@ -348,16 +436,22 @@ class _Problem:
     # ------------------------------------------------------------------ projection
 
     def project(self, obs: np.ndarray, X_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals (L, 2) px and d uv / d X (L, 2, 3) of sightings ``obs`` at ``X_obs``."""
+        """Residuals (L, 2) px and d uv / d X (L, 2, 3) of sightings ``obs`` at ``X_obs``.
+
+        ``obs`` must be in camera order (from :meth:`select`).
+        """
         r = np.empty((obs.size, 2))
         J = np.empty((obs.size, 2, 3))
-        cam = self.camera[obs]
-        for c in np.unique(cam):  # over cameras
-            sel = np.flatnonzero(cam == c)
+        bounds = np.searchsorted(self.camera[obs], np.arange(len(self.cameras) + 1))
+        for c in range(len(self.cameras)):  # over cameras
+            sel = slice(bounds[c], bounds[c + 1])
+            if bounds[c] == bounds[c + 1]:
+                continue
             R = self.R[c]
             uv_c, J_c = self.cameras[c].project_camera_jacobian((X_obs[sel] - self.C[c]) @ R)
             r[sel] = uv_c - self.uv[obs[sel]]
-            J[sel] = J_c @ R.T
+            # One GEMM for all rows rather than a batch of 2x3 @ 3x3 products.
+            J[sel] = (J_c.reshape(-1, 3) @ R.T).reshape(-1, 2, 3)
         return r, J
 
     # ------------------------------------------------------------------- solving
@@ -370,33 +464,53 @@ class _Problem:
         """
         K = pts.size
         C = self.centre[obs]
-        d = self.ray[obs]
         n = np.bincount(local, minlength=K).astype(np.float64)
         # Hartley normalisation: centroid of the point's cameras at the origin and
         # their RMS distance from it 1, so that A^T A is well conditioned.
         cbar = _segment_sum(local, C, K) / n[:, None]
         Cc = C - cbar[local]
-        s = np.sqrt(np.bincount(local, np.einsum("ij,ij->i", Cc, Cc), minlength=K) / n)
+        s = np.sqrt(np.bincount(local, _rowdot(Cc, Cc), minlength=K) / n)
         s = np.where(s > 0, s, 1.0)
-        Cn = Cc / s[local, None]
+        # (3, L) component rows: elementwise products of contiguous rows are much
+        # faster than of the strided columns of an (L, 3) array.
+        c = np.ascontiguousarray(Cc.T) / s[local]
+        d = np.ascontiguousarray(self.ray[obs].T)
         # Rows u^T [I | -C] for the two unit vectors u orthogonal to d: their
         # outer products sum to the projector I - d d^T, so the view's block of
-        # A^T A is [I, -C]^T (I - d d^T) [I, -C].
-        Pp = np.eye(3) - d[:, :, None] * d[:, None, :]
-        PC = np.einsum("nij,nj->ni", Pp, Cn)
-        blocks = np.empty((obs.size, 4, 4))
-        blocks[:, :3, :3] = Pp
-        blocks[:, :3, 3] = -PC
-        blocks[:, 3, :3] = -PC
-        blocks[:, 3, 3] = np.einsum("ij,ij->i", Cn, PC)
-        AtA = _segment_sum(local, blocks, K)
-        _, vec = np.linalg.eigh(AtA)
-        v = vec[:, :, 0]  # eq. 10: the unit X minimising ||A X||
-        with np.errstate(invalid="ignore", divide="ignore"):
-            w = np.where(
-                np.abs(v[:, 3]) > 1e-15 * np.linalg.norm(v[:, :3], axis=1), v[:, 3], np.nan
-            )
-            return cbar + s[:, None] * v[:, :3] / w[:, None]
+        # A^T A is [I, -C]^T (I - d d^T) [I, -C] = [[Pp, -Pp C], [-C^T Pp, C^T Pp C]].
+        cols = np.empty((10, obs.size))
+        for m, (i, j) in enumerate(_UPPER):
+            np.multiply(d[i], -d[j], out=cols[m])
+            if i == j:
+                cols[m] += 1.0
+        dc = d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
+        for i in range(3):
+            np.subtract(c[i], d[i] * dc, out=cols[6 + i])  # rows of Pp C
+        cols[9] = c[0] * cols[6] + c[1] * cols[7] + c[2] * cols[8]  # C^T Pp C
+        sums = _segment_sum(local, cols.T, K)
+        M11 = np.empty((K, 3, 3))
+        for m, (i, j) in enumerate(_UPPER):
+            M11[:, i, j] = sums[:, m]
+            M11[:, j, i] = sums[:, m]
+        b = sums[:, 6:9]  # -m12, with m12 the upper right column of A^T A
+        m22 = sums[:, 9]
+        # Eq. 10, min ||A X|| with ||X|| = 1, is the eigenvector of the smallest
+        # eigenvalue lam of A^T A. Writing X = (x, 1) / ||(x, 1)||, its first three
+        # rows give x = (M11 - lam I)^-1 b and lam is the Rayleigh quotient of
+        # (x, 1): iterate from lam = 0 (the inhomogeneous solution). lam is far
+        # below M11's eigenvalues unless the rays are parallel, so one correction
+        # lands on the eigenvector to far below the noise (and exactly on
+        # noise-free data, where lam = 0), at a fraction of the cost of a batched
+        # 4x4 eigendecomposition.
+        lam = np.zeros(K)
+        for _ in range(2):
+            x = _solve_spd(M11 - lam[:, None, None] * np.eye(3), b)
+            quad = _quadratic(x, M11) - 2.0 * _rowdot(x, b) + m22
+            lam = np.maximum(quad, 0.0) / (1.0 + _rowdot(x, x))
+        # A point at infinity (parallel rays) has no finite x.
+        far = ~(np.linalg.norm(x, axis=1) < 1e12)
+        x[far] = np.nan
+        return cbar + s[:, None] * x
 
     def solve(
         self,
@@ -413,19 +527,18 @@ class _Problem:
         K = pts.size
         pos = np.full(self.n_points, -1)
         pos[pts] = np.arange(K)
-        obs = np.flatnonzero(todo[self.point] & inlier)
+        self.fresh[todo[self.point]] = False
+        obs = self.select(todo[self.point] & inlier)
         local = pos[self.point[obs]]
 
         X0 = self.dlt(pts, obs, local)
-        at_infinity = ~np.all(np.isfinite(X0), axis=1)
-        behind = self._behind(obs, local, X0, K)
-        start = ~at_infinity & ~behind
-        Xs, converged = self._levenberg_marquardt(obs, local, X0, start, params)
+        start = np.all(np.isfinite(X0), axis=1)
+        Xs, converged, behind = self._levenberg_marquardt(obs, local, X0, start, params)
 
-        status[pts[at_infinity]] = PARALLEL
-        status[pts[behind & ~at_infinity]] = BEHIND
-        status[pts[start & ~converged]] = DIVERGED
-        X[pts] = np.where((start & converged)[:, None], Xs, np.nan)
+        status[pts[~start]] = PARALLEL
+        status[pts[behind]] = BEHIND
+        status[pts[start & ~behind & ~converged]] = DIVERGED
+        X[pts] = np.where(converged[:, None], Xs, np.nan)
         return X, status
 
     def _behind(self, obs: np.ndarray, local: np.ndarray, X: np.ndarray, K: int) -> np.ndarray:
@@ -444,68 +557,83 @@ class _Problem:
         X0: np.ndarray,
         start: np.ndarray,
         params: TriangulationParams,
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Batched LM on the reprojection error (fisheye paper eq. 3) from ``X0``.
 
-        Only points with ``start`` are solved. Returns the refined points and
-        whether each converged (step below ``step_tolerance`` times its range).
+        Only points with ``start`` are solved. Returns the refined points, whether
+        each converged and whether it started behind a pinhole camera. Converged: its next step would move its projections by less
+        than ``step_tolerance_px`` (measured as ``sqrt(dX^T J^T J dX)``, which
+        divided by sigma_px is the step in units of the point's own standard
+        deviation), with the damping too small to be what keeps the step short.
         """
         K = X0.shape[0]
         X = X0.copy()
-        keep = start[local]
-        obs, local = obs[keep], local[keep]
         converged = np.zeros(K, dtype=bool)
         loose = np.zeros(K, dtype=bool)
-        rng = np.bincount(
-            local, np.linalg.norm(X[local] - self.centre[obs], axis=1), minlength=K
-        ) / np.maximum(np.bincount(local, minlength=K), 1)
         lam = np.full(K, params.initial_damping)
-        active = np.flatnonzero(start)
-
+        keep = start[local]
+        obs, local = obs[keep], local[keep]
         r, J = self.project(obs, X[local])
-        cost = np.bincount(local, np.einsum("ij,ij->i", r, r), minlength=K)
-        cost[~np.isfinite(cost)] = np.inf
+        cost = np.bincount(local, _rowdot(r, r), minlength=K)
+        # The DLT solves for a line through each ray, not a half-line: a point it
+        # puts behind a pinhole camera has no projection there to refine from.
+        behind = start & ~np.isfinite(cost)
+        active = np.flatnonzero(start & ~behind)
+        keep = ~behind[local]
+        obs, local, r, J = obs[keep], local[keep], r[keep], J[keep]
         for _ in range(params.max_iterations):
             if active.size == 0:
                 break
-            JtJ = np.einsum("nki,nkj->nij", J, J)
-            Jtr = np.einsum("nki,nk->ni", J, r)
-            H = _segment_sum(local, JtJ, K)[active]
-            g = _segment_sum(local, Jtr, K)[active]
+            H, g = _normal_equations(local, J, r, K)
+            H, g, la = H[active], g[active], lam[active]
             diag = np.einsum("kii->ki", H)
-            Hd = H + (lam[active, None] * diag)[:, :, None] * np.eye(3)
+            step_x = _solve_spd(H + (la[:, None] * diag)[:, :, None] * np.eye(3), -g)
+            step = np.sqrt(np.maximum(_quadratic(step_x, H), 0.0))
+            done = (step <= params.step_tolerance_px) & (la <= 1.0)
+            stuck = ~np.isfinite(step) | (la >= _LAMBDA_MAX)
+            loose[active] = (step <= _LOOSE_STEP_PX) & (la <= 1.0)
+            converged[active[done]] = True
+            leave = done | stuck
+            if leave.any():
+                gone = np.zeros(K, dtype=bool)
+                gone[active[leave]] = True
+                out = gone[local]
+                self._store(obs[out], r[out], J[out])
+                obs, local, r, J = obs[~out], local[~out], r[~out], J[~out]
+                active, step_x = active[~leave], step_x[~leave]
+                if active.size == 0:
+                    break
             delta = np.zeros((K, 3))
-            delta[active] = _solve_spd(Hd, -g)
+            delta[active] = step_x
             r_new, J_new = self.project(obs, X[local] + delta[local])
-            cost_new = np.bincount(local, np.einsum("ij,ij->i", r_new, r_new), minlength=K)
+            cost_new = np.bincount(local, _rowdot(r_new, r_new), minlength=K)
             # A NaN cost (a step behind a pinhole camera) is never accepted.
             accept = np.zeros(K, dtype=bool)
             accept[active] = cost_new[active] <= cost[active]
             X[accept] += delta[accept]
             cost[accept] = cost_new[accept]
             take = accept[local]
-            r[take] = r_new[take]
-            J[take] = J_new[take]
+            np.copyto(r, r_new, where=take[:, None])
+            np.copyto(J, J_new, where=take[:, None, None])
             lam[active] = np.where(
                 accept[active],
                 np.maximum(lam[active] * 0.1, _LAMBDA_MIN),
                 np.minimum(lam[active] * 10.0, _LAMBDA_MAX),
             )
-            step = np.linalg.norm(delta[active], axis=1)
-            done = step <= params.step_tolerance * rng[active]
-            loose[active] = step <= _LOOSE_STEP * rng[active]
-            converged[active[done]] = True
-            active = active[~done]
-            still = ~converged[local]
-            obs, local, r, J = obs[still], local[still], r[still], J[still]
-        converged |= loose & start
+        self._store(obs, r, J)
+        converged |= loose & start & ~behind
         converged &= np.all(np.isfinite(X), axis=1)
-        return X, converged
+        return X, converged, behind
+
+    def _store(self, obs: np.ndarray, r: np.ndarray, J: np.ndarray) -> None:
+        self.res[obs] = r
+        self.jac[obs] = J
+        self.fresh[obs] = True
 
     # ----------------------------------------------------------------- robustness
 
     def worst_outlier(
-        self, candidates: np.ndarray, inlier: np.ndarray, X: np.ndarray, thr_px: float
+        self, candidates: np.ndarray, inlier: np.ndarray, thr_px: float
     ) -> np.ndarray:
         """Sightings to drop: per candidate point, the view with the largest leave-one-out
         residual if that exceeds ``thr_px``.
@@ -515,27 +643,30 @@ class _Problem:
         without it, so a false view cannot hide by dragging the point towards it.
         Its squared Mahalanobis norm ``r_i^T (I - J_i H^-1 J_i^T)^-1 r_i`` is
         sigma_px^2 times a chi-square with 2 degrees of freedom for a good view.
+        Uses the residuals and Jacobians the last solve left at the solution.
         """
-        obs = np.flatnonzero(candidates[self.point] & inlier)
+        obs = np.flatnonzero(candidates[self.point] & inlier & self.fresh)
+        # For a linear model the statistic of view i is exactly the drop in the
+        # point's total squared residual when view i is left out, so it cannot
+        # exceed that total: points whose total is below the gate need no test.
+        total = np.bincount(self.point[obs], _rowdot(self.res[obs], self.res[obs]), self.n_points)
+        obs = obs[total[self.point[obs]] > thr_px * thr_px]
         if obs.size == 0:
             return obs
         pt = self.point[obs]
-        r, J = self.project(obs, X[pt])
-        H = _segment_sum(pt, np.einsum("nki,nkj->nij", J, J), self.n_points)
-        Hinv = np.full_like(H, np.nan)
-        sel = np.flatnonzero(candidates)
-        Hinv[sel] = np.linalg.pinv(H[sel], hermitian=True)
-        lev = J @ Hinv[pt] @ J.transpose(0, 2, 1)  # (L, 2, 2) hat-matrix block
-        a = 1.0 - lev[:, 0, 0]
-        b = -lev[:, 0, 1]
-        c = -lev[:, 1, 0]
-        dd = 1.0 - lev[:, 1, 1]
-        det = a * dd - b * c
+        r, J = self.res[obs], self.jac[obs]
+        H, _ = _normal_equations(pt, J, None, self.n_points)
+        Hinv = _inverse_3x3(H)[pt]
+        JH = J @ Hinv
+        # (L, 2, 2) hat-matrix block J_i H^-1 J_i^T, entries written out
+        l00 = np.einsum("nj,nj->n", JH[:, 0], J[:, 0])
+        l01 = np.einsum("nj,nj->n", JH[:, 0], J[:, 1])
+        l11 = np.einsum("nj,nj->n", JH[:, 1], J[:, 1])
+        a, b, dd = 1.0 - l00, -l01, 1.0 - l11
+        det = a * dd - b * b
         with np.errstate(invalid="ignore", divide="ignore"):
-            # r^T (I - lev)^-1 r with the 2x2 inverse written out
-            stat = (
-                r[:, 0] * (dd * r[:, 0] - b * r[:, 1]) + r[:, 1] * (-c * r[:, 0] + a * r[:, 1])
-            ) / det
+            # r^T (I - lev)^-1 r with the symmetric 2x2 inverse written out
+            stat = (dd * r[:, 0] ** 2 - 2.0 * b * r[:, 0] * r[:, 1] + a * r[:, 1] ** 2) / det
         # A view the point cannot be solved without (det ~ 0) cannot be tested.
         stat = np.where((det > 1e-9) & np.isfinite(stat), stat, 0.0)
         order = np.lexsort((-stat, pt))
@@ -547,47 +678,39 @@ class _Problem:
     # -------------------------------------------------------------------- output
 
     def finish(self, X: np.ndarray, status: np.ndarray, inlier: np.ndarray) -> Triangulation:
-        """Final checks (cheirality, parallax) and the result arrays."""
-        P, M = self.n_points, self.n_obs
+        """Final checks (cheirality, a usable normal matrix) and the result arrays."""
+        P = self.n_points
         valid_obs = np.all(np.isfinite(X[self.point]), axis=1)
-        obs_all = np.flatnonzero(valid_obs)
-        residuals = np.full((M, 2), np.nan)
-        J = np.full((M, 2, 3), np.nan)
-        if obs_all.size:
-            residuals[obs_all], J[obs_all] = self.project(obs_all, X[self.point[obs_all]])
+        # Rejected sightings (and any left stale) still get a residual at the solution.
+        stale = self.select(valid_obs & ~self.fresh)
+        if stale.size:
+            self._store(stale, *self.project(stale, X[self.point[stale]]))
+        residuals = np.where(valid_obs[:, None], self.res, np.nan)
 
-        use = inlier & valid_obs
-        obs = np.flatnonzero(use)
-        behind = self._behind(obs, self.point[obs], X, P)
-        status[(status == OK) & behind] = BEHIND
+        obs = np.flatnonzero(inlier & valid_obs)
+        pt = self.point[obs]
+        status[(status == OK) & self._behind(obs, pt, X, P)] = BEHIND
 
         n_views = np.bincount(self.point[inlier], minlength=P)
-        H = _segment_sum(self.point[obs], np.einsum("nki,nkj->nij", J[obs], J[obs]), P)
-        sq = np.bincount(
-            self.point[obs], np.einsum("ij,ij->i", residuals[obs], residuals[obs]), minlength=P
-        )
-        ok = status == OK
+        H, _ = _normal_equations(pt, self.jac[obs], None, P)
+        sq = np.bincount(pt, np.einsum("ij,ij->i", residuals[obs], residuals[obs]), minlength=P)
         cov = np.full((P, 3, 3), np.nan)
-        if ok.any():
-            Hok = H[ok]
-            good = np.all(np.isfinite(Hok), axis=(1, 2)) & (np.linalg.det(Hok) > 0)
-            inv = np.full_like(Hok, np.nan)
-            if good.any():
-                inv[good] = np.linalg.inv(Hok[good])
-            cov[ok] = self.sigma_px**2 * inv
-            bad = np.flatnonzero(ok)[~good]
-            status[bad] = PARALLEL
-            cov[bad] = np.nan
-            ok = status == OK
+        ok = np.flatnonzero(status == OK)
+        if ok.size:
+            inv = _inverse_3x3(H[ok])
+            good = np.all(np.isfinite(inv), axis=(1, 2)) & np.all(
+                np.einsum("kii->ki", inv) > 0, axis=1
+            )
+            cov[ok[good]] = self.sigma_px**2 * inv[good]
+            status[ok[~good]] = PARALLEL
+        ok = status == OK
         with np.errstate(invalid="ignore", divide="ignore"):
             rms = np.sqrt(sq / np.maximum(n_views, 1))
-        points = np.where(ok[:, None], X, np.nan)
-        rms = np.where(ok, rms, np.nan)
         residuals[~ok[self.point]] = np.nan
         return Triangulation(
-            points=points,
+            points=np.where(ok[:, None], X, np.nan),
             covariance=cov,
-            rms=rms,
+            rms=np.where(ok, rms, np.nan),
             residuals=residuals,
             inlier=inlier.copy(),
             n_views=n_views,

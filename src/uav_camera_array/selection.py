@@ -59,15 +59,15 @@ class ApproachPath:
         [0.0, 0.0, 0.0], "touchdown point [x, y, z] of the approach path in map (ENU), m"
     )
     azimuth_deg: float = param(
-        180.0,
+        -90.0,
         "direction the aircraft approaches from, seen from the touchdown point, degrees "
-        "counter-clockwise from east (map/ENU); 180 = from the west",
+        "counter-clockwise from east (map/ENU); -90 = from the south (the sample rig)",
         min=-360.0,
         max=360.0,
         dynamic=True,
     )
     glide_slope_deg: float = param(
-        6.0, "glide-slope angle above the horizontal, degrees", min=0.0, max=89.0, dynamic=True
+        4.0, "glide-slope angle above the horizontal, degrees", min=0.0, max=89.0, dynamic=True
     )
     max_distance: float = param(
         30.0,

@@ -236,7 +236,12 @@ class CaptureLogic:
         self.runners = []
         self.health: dict[str, StreamHealth] = {}
         for cam, text in zip(self.cameras, sources):
-            source = make_source(cam, text, params, clock=clock, simulator=simulator)
+            intr = rig[cam].intrinsics
+            # A V4L2 size of 0 asks for the calibrated size.
+            own = dataclasses.replace(
+                params, width=params.width or int(intr.width), height=params.height or int(intr.height)
+            )
+            source = make_source(cam, text, own, clock=clock, simulator=simulator)
             self.runners.append(
                 CameraRunner(cam, source, params.reopen, validate=self._validator(cam))
             )

@@ -30,6 +30,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from ..config import param  # noqa: E402
 from ..errors import UserError  # noqa: E402
@@ -42,7 +43,7 @@ _NETWORK_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:")
 # Heartbeat senders that are not flight controllers: GCS, companion computers,
 # cameras, gimbals, ADS-B, radios, etc. never make the link "alive".
 _NOT_AUTOPILOT_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 36, 37, 38, 39})
-MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_INVALID = mavlink2.MAV_AUTOPILOT_INVALID
 AUTOPILOT_NAMES = {
     0: "generic",
     3: "ardupilot",
@@ -225,6 +226,12 @@ class Link:
         except Exception as exc:  # noqa: BLE001 - any failure to open is a link fault
             self._fault(f"cannot open {self.params.connection}: {_describe(exc)}", now)
             return False
+        if not isinstance(conn.mav, mavlink2.MAVLink):
+            conn.close()
+            self._fault(
+                f"{self.params.connection}: pymavlink did not load the MAVLink 2 dialect", now
+            )
+            return False
         self.conn = conn
         self.opens += 1
         self._opened_at = now
@@ -263,6 +270,9 @@ class Link:
             dialect=DIALECT,
             autoreconnect=False,
         )
+        # Other code in the process (MAVProxy's modules, for one) may have switched
+        # pymavlink's global dialect to MAVLink 1; this variable decides at connect.
+        os.environ["MAVLINK20"] = "1"
         if self.device.startswith(("tcp:", "tcpin:")):
             # pymavlink's TCP connect blocks with the socket default time-out and
             # retries with sleeps; one bounded attempt keeps the caller's loop live.

@@ -19,10 +19,9 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from .signing import SigningKey  # noqa: E402
-
-mav = mavutil.mavlink
 
 
 class AutopilotPeer:
@@ -45,6 +44,7 @@ class AutopilotPeer:
         accept_unsigned: bool = False,
         link_id: int = 0,
     ) -> None:
+        os.environ["MAVLINK20"] = "1"
         self.conn = mavutil.mavlink_connection(
             connection, source_system=system, source_component=component, dialect="common"
         )
@@ -119,8 +119,10 @@ class AutopilotPeer:
             now = time.monotonic()
             kind = msg.get_type()
             with self._lock:
-                self._messages.append((now, msg))
                 self.counts[kind] += 1
+                if kind == "BAD_DATA":  # counted only: received() is what decoded
+                    continue
+                self._messages.append((now, msg))
             if kind == "TIMESYNC" and msg.tc1 == 0 and self.answer_timesync:
                 self.conn.mav.timesync_send(self.boot_ns(), msg.ts1)
         now = time.monotonic()

@@ -50,12 +50,12 @@ from ..errors import UserError
 from ..types import TrackEstimate
 from .frames import ENU_TO_NED, TRIU6_DIAGONAL, covariance_enu_to_ned, upper_triangle
 from .geodesy import GeodeticOrigin
-from .link import Link, LinkParams, mavutil
+from .link import Link, LinkParams, mavlink2
 from .signing import SigningKey, load_key
 from .timesync import TimeSync, TimesyncParams
 
 log = logging.getLogger(__name__)
-mav = mavutil.mavlink
+mav = mavlink2
 
 NODE_NAME = "mavlink_uplink"
 MESSAGES = (

@@ -242,7 +242,7 @@ def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     times faster than a ``np.bincount`` per column, and no Python loop over points.
     """
     L = index.shape[0]
-    flat = values.reshape(L, -1)
+    flat = values.reshape(L, int(np.prod(values.shape[1:], dtype=np.int64)))
     S = scipy.sparse.csc_matrix((np.ones(L), index, np.arange(L + 1)), shape=(n, L))
     return np.asarray(S @ flat).reshape((n,) + values.shape[1:])
 

@@ -403,7 +403,13 @@ def epipolar_cost_sphere(
 
 
 class Associator:
-    """Multi-view groups of one frame set (see the module docstring for the method)."""
+    """Multi-view groups of one frame set (see the module docstring for the method).
+
+    All camera pairs are evaluated at once on zero-padded (cameras, detections, 3)
+    ray arrays, so the cost of a frame set is a handful of NumPy calls whatever
+    the number of cameras; the Hungarian algorithm runs only on the pairs where
+    gated candidates compete for a detection.
+    """
 
     def __init__(self, cameras: Sequence[Any], params: AssociationParams | None = None) -> None:
         """``cameras``: the configured :class:`~.camera.Camera` list (group camera indices refer to it)."""
@@ -425,38 +431,34 @@ class Associator:
         Raises AssociationError for a camera name the associator was not built with.
         """
         p = self.params
-        cams, uvs, rays = self._rays(frameset)
-        self.stats = AssociationStats(cameras=len(cams), detections=sum(len(u) for u in uvs))
-        if len(cams) < 2:
+        view = self._rays(frameset)
+        self.stats = AssociationStats(cameras=view.n, detections=int(view.count.sum()))
+        if view.n < 2:
             return Observations.empty(frameset.stamp)
-        offsets = np.concatenate([[0], np.cumsum([len(u) for u in uvs])])
-        seeds = self._pair_seeds(cams, uvs, rays)
-        points = [self._seed_points(cams, rays, seeds)] if seeds.shape[0] else []
-        forced = [seeds] if seeds.shape[0] else []
+        seeds = self._pair_seeds(view)
         preds = (
             np.zeros((0, 3))
             if predictions is None
             else np.asarray(predictions, float).reshape(-1, 3)
         )
         preds = preds[np.isfinite(preds).all(axis=1)]
-        if preds.shape[0]:
-            points.append(preds)
-            forced.append(np.full((preds.shape[0], 4), -1, np.int64))
-        self.stats.seeds = int(sum(x.shape[0] for x in points))
-        if not points:
+        X = np.concatenate([self._seed_points(view, seeds), preds])
+        force = np.concatenate([seeds, np.full((preds.shape[0], 4), -1, np.int64)])
+        self.stats.seeds = int(X.shape[0])
+        if X.shape[0] == 0:
             return Observations.empty(frameset.stamp)
-        X = np.concatenate(points)
-        force = np.concatenate(forced)
-        views, X, rms = self._grow(cams, rays, X, force)
+        views, X, rms = self._grow(view, X, force)
         n_views = (views >= 0).sum(axis=1)
         predicted = np.zeros(X.shape[0], bool)
         if preds.shape[0]:
             d = np.linalg.norm(X[:, None, :] - preds[None, :, :], axis=2)
             predicted = d.min(axis=1) <= p.prediction_radius
-        need_unpredicted = min(p.min_views, len(cams))
+        need_unpredicted = min(p.min_views, view.n)
         need = np.where(predicted, min(p.min_views_predicted, need_unpredicted), need_unpredicted)
         ok = (n_views >= need) & (rms <= p.reprojection_gate_px) & np.isfinite(X).all(axis=1)
-        ok &= self._in_range(cams, X)
+        ok &= self._in_range(view, X)
+        if not ok.any():
+            return Observations.empty(frameset.stamp)
         views, n_views, rms, predicted, need = (
             views[ok],
             n_views[ok],
@@ -464,43 +466,20 @@ class Associator:
             predicted[ok],
             need[ok],
         )
-        if views.shape[0] == 0:
-            return Observations.empty(frameset.stamp)
-        # The same UAV is seeded by many pairs: keep one candidate per set of views.
-        key = np.ascontiguousarray(views).view(
-            np.dtype((np.void, views.dtype.itemsize * views.shape[1]))
-        )
-        _, first = np.unique(key.ravel(), return_index=True)
+        # Seeds that grew into the same set of views are one candidate.
+        first = _unique_rows(views, index=True)
         views, n_views, rms, predicted, need = (
-            views[first],
-            n_views[first],
-            rms[first],
-            predicted[first],
-            need[first],
+            a[first] for a in (views, n_views, rms, predicted, need)
         )
         self.stats.candidates = int(views.shape[0])
-        order = np.lexsort((rms, ~predicted, -n_views))
-        gid = np.where(views >= 0, views + offsets[:-1][None, :], -1)
-        used = np.zeros(int(offsets[-1]), bool)
-        groups: list[np.ndarray] = []
-        n_pred = 0
-        for k in order:
-            g = gid[k]
-            m = g >= 0
-            if used[g[m]].any():
-                m &= ~used[np.where(m, g, 0)]
-                if int(m.sum()) < need[k]:
-                    continue
-            used[g[m]] = True
-            groups.append(np.stack([np.flatnonzero(m), views[k, m]], axis=1))
-            n_pred += int(predicted[k])
+        groups = self._select(view, views, n_views, rms, predicted, need)
         self.stats.groups = len(groups)
-        self.stats.predicted = n_pred
-        return self._observations(frameset.stamp, cams, uvs, groups)
+        self.stats.predicted = int(sum(pr for _, pr in groups))
+        return self._observations(frameset.stamp, view, [g for g, _ in groups])
 
     # ------------------------------------------------------------------ steps
 
-    def _rays(self, frameset: FrameSet) -> tuple[list[int], list[np.ndarray], list[np.ndarray]]:
+    def _rays(self, frameset: FrameSet) -> _Views:
         cams, uvs, rays = [], [], []
         for name, frame in frameset.frames.items():
             i = self.index.get(name)
@@ -522,159 +501,247 @@ class Associator:
             cams.append(i)
             uvs.append(det.uv)
             rays.append(b @ self.rotations[i].T)
-        order = np.argsort(cams)
-        return [cams[k] for k in order], [uvs[k] for k in order], [rays[k] for k in order]
+        order = np.argsort(cams, kind="stable")
+        n = len(cams)
+        count = np.array([len(uvs[k]) for k in order], np.int64)
+        nmax = int(count.max()) if n else 0
+        R = np.zeros((n, nmax, 3))
+        UV = np.zeros((n, nmax, 2))
+        for s, k in enumerate(order):
+            R[s, : count[s]] = rays[k]
+            UV[s, : count[s]] = uvs[k]
+        cam_idx = np.array([cams[k] for k in order], np.int64)
+        return _Views(cam_idx, count, R, UV, self.centers[cam_idx], self.focal[cam_idx])
 
-    def _pair_cost(self, ca: int, cb: int, ra: np.ndarray, rb: np.ndarray, uva, uvb) -> np.ndarray:
-        if self.params.epipolar_metric == "image":
-            from .epipolar import epipolar_error
-
-            return np.asarray(epipolar_error(self.cameras[ca], uva, self.cameras[cb], uvb), float)
-        return epipolar_cost_sphere(
-            self.centers[ca], ra, self.focal[ca], self.centers[cb], rb, self.focal[cb]
-        )
-
-    def _pair_seeds(self, cams, uvs, rays) -> np.ndarray:
-        """Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b)."""
+    def _pair_seeds(self, v: _Views) -> np.ndarray:
+        """Gated Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b)."""
         p = self.params
-        out = []
-        big = p.epipolar_gate_px * 1e3 + 1.0
-        for a in range(len(cams)):
-            for b in range(a + 1, len(cams)):
-                ra, rb = rays[a], rays[b]
-                cost = self._pair_cost(cams[a], cams[b], ra, rb, uvs[a], uvs[b])
-                ok = cost <= p.epipolar_gate_px
-                if not ok.any():
-                    continue
-                ok &= self._in_front(cams[a], cams[b], ra, rb)
-                rows = np.flatnonzero(ok.any(axis=1))
-                cols = np.flatnonzero(ok.any(axis=0))
-                if rows.size == 0:
-                    continue
-                sub_ok = ok[np.ix_(rows, cols)]
-                r, c = linear_sum_assignment(np.where(sub_ok, cost[np.ix_(rows, cols)], big))
-                keep = sub_ok[r, c]
-                n = int(keep.sum())
-                if n:
-                    out.append(
-                        np.stack(
-                            [np.full(n, a), rows[r[keep]], np.full(n, b), cols[c[keep]]], axis=1
-                        )
-                    )
-        return np.concatenate(out).astype(np.int64) if out else np.zeros((0, 4), np.int64)
-
-    def _in_front(self, ca: int, cb: int, ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
-        """Pairs whose closest approach lies in front of both cameras, with enough parallax."""
-        w0 = self.centers[ca] - self.centers[cb]
-        cos = ra @ rb.T
-        d = ra @ w0
-        e = rb @ w0
-        denom = 1.0 - cos**2
+        ia, ib = np.triu_indices(v.n, 1)
+        t = v.centers[ib] - v.centers[ia]  # (Q, 3) baselines
+        Ra, Rb = v.rays[ia], v.rays[ib]  # (Q, N, 3)
+        na = _cross(t[:, None, :], Ra)
+        nb = _cross(t[:, None, :], Rb)
+        triple = np.abs(na @ np.transpose(Rb, (0, 2, 1)))  # (Q, N, N) |t . (a x b)|
+        la = np.sqrt(np.einsum("qnk,qnk->qn", na, na))
+        lb = np.sqrt(np.einsum("qnk,qnk->qn", nb, nb))
         with np.errstate(divide="ignore", invalid="ignore"):
-            la = (cos * e[None, :] - d[:, None]) / denom
-            lb = (e[None, :] - cos * d[:, None]) / denom
+            # Eq. 5 on the viewing sphere (epipolar_cost_sphere); sin = angle to 1e-5
+            # relative within any usable gate, so the arcsine is left out here.
+            cost = triple * (
+                v.focal[ib][:, None, None] / la[:, :, None]
+                + v.focal[ia][:, None, None] / lb[:, None, :]
+            )
+        if p.epipolar_metric == "image":
+            cost = self._image_cost(v, ia, ib, cost.shape)
+        q, i, j = np.nonzero(cost <= p.epipolar_gate_px)
+        if q.size == 0:
+            return np.zeros((0, 4), np.int64)
+        # Padding rays are zero: their triple product is 0, so they must be masked.
+        real = (i < v.count[ia[q]]) & (j < v.count[ib[q]])
+        q, i, j = q[real], i[real], j[real]
+        front = self._in_front(v, ia[q], ib[q], v.rays[ia[q], i], v.rays[ib[q], j])
+        q, i, j = q[front], i[front], j[front]
+        if q.size == 0:
+            return np.zeros((0, 4), np.int64)
+        c = cost[q, i, j]
+        keep = _hungarian_by_pair(q, i, j, c, p.epipolar_gate_px)
+        q, i, j = q[keep], i[keep], j[keep]
+        return np.stack([ia[q], i, ib[q], j], axis=1).astype(np.int64)
+
+    def _image_cost(self, v: _Views, ia: np.ndarray, ib: np.ndarray, shape) -> np.ndarray:
+        """Eq. 5 on undistorted pixels via :func:`.epipolar.epipolar_error` (pinhole exact)."""
+        from .epipolar import epipolar_error
+
+        cost = np.full(shape, np.inf)
+        for q, (a, b) in enumerate(zip(ia, ib)):
+            na, nb = v.count[a], v.count[b]
+            e = epipolar_error(
+                self.cameras[v.cams[a]], v.uv[a, :na], self.cameras[v.cams[b]], v.uv[b, :nb]
+            )
+            cost[q, :na, :nb] = np.where(np.isfinite(e), e, np.inf)
+        return cost
+
+    def _in_front(self, v: _Views, sa, sb, da: np.ndarray, db: np.ndarray) -> np.ndarray:
+        """Candidates whose closest approach lies in front of both cameras, with enough parallax."""
+        lam_a, lam_b, cos = _closest_approach(v.centers[sa], da, v.centers[sb], db)
         lo = self.params.min_range
-        return (la > lo) & (lb > lo) & (np.abs(cos) < self._cos_parallax)
+        return (lam_a > lo) & (lam_b > lo) & (np.abs(cos) < self._cos_parallax)
 
-    def _seed_points(self, cams, rays, seeds: np.ndarray) -> np.ndarray:
+    def _seed_points(self, v: _Views, seeds: np.ndarray) -> np.ndarray:
         """Midpoints of the closest approach of each seed's two rays."""
+        if seeds.shape[0] == 0:
+            return np.zeros((0, 3))
         sa, ia, sb, ib = seeds.T
-        ca = np.array(cams)[sa]
-        cb = np.array(cams)[sb]
-        da = _gather(rays, sa, ia)
-        db = _gather(rays, sb, ib)
-        Ca, Cb = self.centers[ca], self.centers[cb]
-        w0 = Ca - Cb
-        cos = np.einsum("ij,ij->i", da, db)
-        d = np.einsum("ij,ij->i", da, w0)
-        e = np.einsum("ij,ij->i", db, w0)
-        denom = np.maximum(1.0 - cos**2, 1e-12)
-        la = (cos * e - d) / denom
-        lb = (e - cos * d) / denom
-        return 0.5 * ((Ca + la[:, None] * da) + (Cb + lb[:, None] * db))
+        da, db = v.rays[sa, ia], v.rays[sb, ib]
+        Ca, Cb = v.centers[sa], v.centers[sb]
+        lam_a, lam_b, _ = _closest_approach(Ca, da, Cb, db)
+        return 0.5 * ((Ca + lam_a[:, None] * da) + (Cb + lam_b[:, None] * db))
 
-    def _search(self, cams, rays, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest detection to each point's reprojection in every camera: (index, error px)."""
-        S = X.shape[0]
-        idx = np.full((S, len(cams)), -1, np.int64)
-        err = np.full((S, len(cams)), np.inf)
-        for s, c in enumerate(cams):
-            V = X - self.centers[c]
-            r = np.linalg.norm(V, axis=1)
-            U = V / np.where(r > 0, r, 1.0)[:, None]
-            cos = U @ rays[s].T  # (S, N)
-            best = np.argmax(cos, axis=1)
-            bc = cos[np.arange(S), best]
-            e = self.focal[c] * np.sqrt(np.maximum(1.0 - bc**2, 0.0))
-            e[bc <= 0] = np.inf
-            idx[:, s], err[:, s] = best, e
-        return idx, err
+    def _search(self, v: _Views, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest detection to each point's reprojection in every camera: (index, error px), (S, n)."""
+        V = X[None, :, :] - v.centers[:, None, :]  # (n, S, 3)
+        r = np.sqrt(np.einsum("nsk,nsk->ns", V, V))
+        U = V / np.where(r > 0, r, 1.0)[..., None]
+        cos = U @ np.transpose(v.rays, (0, 2, 1))  # (n, S, N); padding rays give 0
+        best = np.argmax(cos, axis=2)
+        bc = np.take_along_axis(cos, best[..., None], axis=2)[..., 0]
+        err = v.focal[:, None] * np.sqrt(np.maximum(1.0 - bc**2, 0.0))
+        err[bc <= 0] = np.inf
+        return best.T, err.T
 
-    def _solve(self, cams, rays, views: np.ndarray) -> np.ndarray:
-        """Least-squares intersection of each group's rays (sum of (I - d d^T))."""
-        S = views.shape[0]
-        A = np.zeros((S, 3, 3))
-        rhs = np.zeros((S, 3))
-        eye = np.eye(3)
-        for s, c in enumerate(cams):
-            m = views[:, s] >= 0
-            if not m.any():
-                continue
-            d = rays[s][np.where(m, views[:, s], 0)]
-            M = eye[None] - d[:, :, None] * d[:, None, :]
-            M[~m] = 0.0
-            A += M
-            rhs += M @ self.centers[c]
-        good = np.linalg.det(A) > 1e-12
-        X = np.full((S, 3), np.nan)
+    def _solve(self, v: _Views, views: np.ndarray) -> np.ndarray:
+        """Least-squares intersection of each group's rays: ``sum (I - d d^T) X = sum (I - d d^T) C``."""
+        m = views >= 0  # (S, n)
+        d = v.rays[np.arange(v.n)[None, :], np.where(m, views, 0)] * m[..., None]  # (S, n, 3)
+        A = m.sum(axis=1)[:, None, None] * np.eye(3) - np.transpose(d, (0, 2, 1)) @ d
+        dc = (d * v.centers[None]).sum(axis=2)
+        rhs = m.astype(float) @ v.centers - (np.transpose(d, (0, 2, 1)) @ dc[..., None])[..., 0]
+        det = np.linalg.det(A)
+        good = det > 1e-9
+        X = np.full((views.shape[0], 3), np.nan)
         if good.any():
             X[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
         return X
 
-    def _grow(self, cams, rays, X: np.ndarray, force: np.ndarray):
+    def _grow(self, v: _Views, X: np.ndarray, force: np.ndarray):
         """Views within the reprojection gate join each seed; solve; look once more."""
         gate = self.params.reprojection_gate_px
-        idx, err = self._search(cams, rays, X)
+        idx, err = self._search(v, X)
         views = np.where(err <= gate, idx, -1)
-        seeded = force[:, 0] >= 0
-        if seeded.any():
-            r = np.flatnonzero(seeded)
-            views[r, force[r, 0]] = force[r, 1]
-            views[r, force[r, 2]] = force[r, 3]
-        X = self._solve(cams, rays, views)
-        idx, err = self._search(cams, rays, np.nan_to_num(X))
-        views = np.where((err <= gate) & np.isfinite(X).all(axis=1, keepdims=True), idx, -1)
-        X = self._solve(cams, rays, views)
-        _, err = self._search(cams, rays, np.nan_to_num(X))
+        seeded = np.flatnonzero(force[:, 0] >= 0)
+        views[seeded, force[seeded, 0]] = force[seeded, 1]
+        views[seeded, force[seeded, 2]] = force[seeded, 3]
+        views = _unique_rows(views)  # the pairs of one UAV agree from here on
+        X = self._solve(v, views)
+        finite = np.isfinite(X).all(axis=1)
+        idx, err = self._search(v, np.where(finite[:, None], X, 0.0))
+        views = np.where((err <= gate) & finite[:, None], idx, -1)
+        X = self._solve(v, views)
+        finite = np.isfinite(X).all(axis=1)
+        _, err = self._search(v, np.where(finite[:, None], X, 0.0))
         sq = np.where(views >= 0, err, 0.0) ** 2
         n = np.maximum((views >= 0).sum(axis=1), 1)
         rms = np.sqrt(sq.sum(axis=1) / n)
+        rms[~finite] = np.inf
         return views, X, rms
 
-    def _in_range(self, cams, X: np.ndarray) -> np.ndarray:
+    def _in_range(self, v: _Views, X: np.ndarray) -> np.ndarray:
         p = self.params
         ok = np.ones(X.shape[0], bool)
         if p.max_range > 0:
-            d = np.linalg.norm(X[:, None, :] - self.centers[cams][None, :, :], axis=2)
+            d = np.linalg.norm(X[:, None, :] - v.centers[None, :, :], axis=2)
             ok &= d.min(axis=1) <= p.max_range
         return ok
 
-    def _observations(self, stamp: float, cams, uvs, groups: list[np.ndarray]) -> Observations:
+    def _select(
+        self, v: _Views, views, n_views, rms, predicted, need
+    ) -> list[tuple[np.ndarray, bool]]:
+        """Greedy choice: most views, then predicted, then smallest error; a detection serves one group.
+
+        A group that shares detections with a better one keeps its other views if
+        it still has enough of them (two UAVs merged into one blob in one camera).
+        """
+        order = np.lexsort((rms, ~predicted, -n_views))
+        offsets = np.concatenate([[0], np.cumsum(v.count)])
+        gid = np.where(views >= 0, views + offsets[:-1][None, :], -1)
+        used = np.zeros(int(offsets[-1]) + 1, bool)
+        groups: list[tuple[np.ndarray, bool]] = []
+        for k in order:
+            g = gid[k]
+            m = g >= 0
+            taken = used[np.where(m, g, -1)] & m
+            if taken.any():
+                m &= ~taken
+                if int(m.sum()) < need[k]:
+                    continue
+            used[g[m]] = True
+            groups.append((np.stack([np.flatnonzero(m), views[k, m]], axis=1), bool(predicted[k])))
+        return groups
+
+    def _observations(self, stamp: float, v: _Views, groups: list[np.ndarray]) -> Observations:
         if not groups:
             return Observations.empty(stamp)
-        g = np.concatenate([np.full(len(v), k) for k, v in enumerate(groups)])
-        slots = np.concatenate([v[:, 0] for v in groups])
-        dets = np.concatenate([v[:, 1] for v in groups])
-        cam = np.array(cams)[slots]
-        uv = np.array([uvs[s][d] for s, d in zip(slots, dets)]).reshape(-1, 2)
-        return Observations(stamp, g, cam, uv)
+        g = np.concatenate([np.full(len(x), k) for k, x in enumerate(groups)])
+        rows = np.concatenate(groups)
+        return Observations(stamp, g, v.cams[rows[:, 0]], v.uv[rows[:, 0], rows[:, 1]])
 
 
-def _gather(rays: list[np.ndarray], slot: np.ndarray, det: np.ndarray) -> np.ndarray:
-    """rays[slot[i]][det[i]] for all i, without a Python loop over i."""
-    offsets = np.concatenate([[0], np.cumsum([r.shape[0] for r in rays])])
-    flat = np.concatenate(rays)
-    return flat[offsets[slot] + det]
+@dataclass(frozen=True)
+class _Views:
+    """One frame set's detections as zero-padded arrays over the n cameras that saw something."""
+
+    cams: np.ndarray  # (n,) index in the configured camera list
+    count: np.ndarray  # (n,) detections per camera
+    rays: np.ndarray  # (n, N, 3) unit world rays, zero past count
+    uv: np.ndarray  # (n, N, 2) raw pixels
+    centers: np.ndarray  # (n, 3)
+    focal: np.ndarray  # (n,)
+
+    @property
+    def n(self) -> int:
+        return int(self.cams.shape[0])
+
+
+def _unique_rows(a: np.ndarray, index: bool = False) -> np.ndarray:
+    """The distinct rows of an int array (or, with ``index``, where they first occur)."""
+    key = np.ascontiguousarray(a).view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+    _, first = np.unique(key, return_index=True)
+    return first if index else a[first]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` over the last axis with broadcasting, without its axis-juggling overhead."""
+    return np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
+def _closest_approach(Ca, da, Cb, db) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ray parameters of the closest points of rays ``Ca + s da`` and ``Cb + t db``, and their cosine."""
+    w0 = Ca - Cb
+    cos = np.einsum("ij,ij->i", da, db)
+    d = np.einsum("ij,ij->i", da, w0)
+    e = np.einsum("ij,ij->i", db, w0)
+    denom = np.maximum(1.0 - cos**2, 1e-12)
+    return (cos * e - d) / denom, (e - cos * d) / denom, cos
+
+
+def _hungarian_by_pair(
+    q: np.ndarray, i: np.ndarray, j: np.ndarray, cost: np.ndarray, gate: float
+) -> np.ndarray:
+    """Which gated candidates (pair q, row i, column j) the per-pair Hungarian solutions keep.
+
+    Candidates that compete with no other in their pair (the usual case) are kept
+    as they are. The contested ones of all pairs go into one block-diagonal
+    matrix -- rows are (pair, row) keys, columns (pair, column) keys, so blocks
+    share nothing and one ``linear_sum_assignment`` solves every pair's eq. 6 at
+    once: most gated matches first, then the smallest total error.
+    """
+    keep = np.ones(q.size, bool)
+    n = int(max(i.max(), j.max())) + 1
+    _, rinv, rcnt = np.unique(q * n + i, return_inverse=True, return_counts=True)
+    _, cinv, ccnt = np.unique(q * n + j, return_inverse=True, return_counts=True)
+    contested = np.flatnonzero((rcnt[rinv] > 1) | (ccnt[cinv] > 1))
+    if contested.size == 0:
+        return keep
+    # A contested pair's uncontested candidates belong to the same matrix.
+    pairs = np.unique(q[contested])
+    sel = np.flatnonzero(np.isin(q, pairs))
+    rows, ri = np.unique(q[sel] * n + i[sel], return_inverse=True)
+    cols, ci = np.unique(q[sel] * n + j[sel], return_inverse=True)
+    big = gate * 1e3 + 1.0
+    m = np.full((rows.size, cols.size), big)
+    m[ri, ci] = cost[sel]
+    r, c = linear_sum_assignment(m)
+    chosen = np.zeros((rows.size, cols.size), bool)
+    chosen[r, c] = m[r, c] < big
+    keep[sel] = chosen[ri, ci]
+    return keep
 
 
 # --------------------------------------------------------------------------- stage

@@ -71,7 +71,8 @@ class AutopilotPeer:
     @property
     def port(self) -> int:
         """The local UDP port (for ``udpout:127.0.0.1:PORT`` on our side)."""
-        return int(self.conn.port.getsockname()[1])
+        sock = getattr(self.conn, "listen", None) or self.conn.port
+        return int(sock.getsockname()[1])
 
     def boot_ns(self) -> int:
         """The peer's clock: ns since it started, like an autopilot's boot time."""
@@ -132,9 +133,12 @@ class AutopilotPeer:
         return n
 
     def _has_peer(self) -> bool:
-        return bool(getattr(self.conn, "clients", None)) or not getattr(
-            self.conn, "udp_server", False
-        )
+        # A listening endpoint can only answer once someone has reached it.
+        if getattr(self.conn, "udp_server", False):
+            return bool(self.conn.clients)
+        if hasattr(self.conn, "listen"):  # tcpin
+            return self.conn.port is not None
+        return True
 
     def send_heartbeat(self) -> None:
         self.conn.mav.heartbeat_send(

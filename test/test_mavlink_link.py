@@ -147,10 +147,9 @@ def test_tcp_port_closed_is_reported_and_retried_with_doubling_backoff():
 
 def test_tcp_peer_closing_the_connection_is_a_fault_not_a_silent_dead_socket():
     port = free_port(socket.SOCK_STREAM)
-    with AutopilotPeer(f"tcpin:127.0.0.1:{port}") as peer:
+    with AutopilotPeer(f"tcpin:127.0.0.1:{port}"):
         link = Link(LinkParams(connection=f"tcp:127.0.0.1:{port}"))
         assert link.open()
-        assert poll_until(link, lambda: link.alive(), 3.0) or link.send(HEARTBEAT)
         assert poll_until(link, lambda: link.alive(), 3.0)
     # the peer's close() shut the accepted socket: our next read sees EOF
     assert poll_until(link, lambda: not link.is_open, 2.0)

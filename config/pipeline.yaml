@@ -6,10 +6,11 @@
 # given with at least one element or left out (the node's default applies).
 /**:
   ros__parameters:
-    # Cameras a node handles, by name in calib/extrinsics.yaml. The camera index in
+    # Cameras a node handles, by name in calib/extrinsics.yaml; left out = every
+    # calibrated camera, so the file fits any calib/. The camera index in
     # /uav/observations is always the extrinsics.yaml order, whatever subset a node runs.
-    # On a split over several computers, override per computer (launch: cameras:=cam0,cam1).
-    cameras: ["cam0", "cam1", "cam2", "cam3"]
+    # On a split over several computers, set it per computer (launch: cameras:=cam0,cam1):
+    # cameras: ["cam0", "cam1"]
     # Calibration folder with <camera>.yaml and extrinsics.yaml; empty = the package's
     # share/uav_camera_array/calib (the launch file always sets it).
     calib_dir: ""

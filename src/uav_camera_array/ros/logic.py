@@ -239,7 +239,9 @@ class CaptureLogic:
             intr = rig[cam].intrinsics
             # A V4L2 size of 0 asks for the calibrated size.
             own = dataclasses.replace(
-                params, width=params.width or int(intr.width), height=params.height or int(intr.height)
+                params,
+                width=params.width or int(intr.width),
+                height=params.height or int(intr.height),
             )
             source = make_source(cam, text, own, clock=clock, simulator=simulator)
             self.runners.append(
@@ -448,7 +450,9 @@ class AssociatorLogic:
         self.health = {c: StreamHealth(f"associator: {c}", hardware_id=c) for c in self.cameras}
         self.output = StreamHealth("associator: observations", expect_input=False)
         self.groups = 0
+        self.last_error = ""
         self._time = _TimeGuard()
+        self._last_frame: dict[str, float] = {}
 
     def configure(self, node_params: AssociatorNodeParams, association_params: Any = None) -> None:
         """Apply changed settings; new association settings rebuild the stage."""
@@ -480,7 +484,18 @@ class AssociatorLogic:
                 return []
             if self._time.jumped(frame.stamp):
                 self.stage = self._stage_cls(self.rig, self.association_params)
-            observations = self.stage.push(frame)
+                self._last_frame.clear()
+            last = self._last_frame.get(camera)
+            if last is not None and frame.stamp <= last:
+                health.drop("late")  # reordered or repeated: the frame sets have moved on
+                return []
+            self._last_frame[camera] = frame.stamp
+            try:
+                observations = self.stage.push(frame)
+            except UserError as exc:
+                health.drop("rejected")
+                self.last_error = str(exc)
+                return []
             out = []
             for obs in observations:
                 self.groups += obs.n_groups
@@ -531,7 +546,9 @@ class TrackerLogic:
         self.health = StreamHealth("tracker: observations")
         self.poses = 0
         self.target_id: int | None = None
+        self.last_error = ""
         self._time = _TimeGuard()
+        self._last_obs: float | None = None
 
     def configure(self, node_params: TrackerNodeParams, tracking_params: Any = None) -> bool:
         """Apply changed settings. A change of ``selection.*`` only re-targets; any other
@@ -571,7 +588,17 @@ class TrackerLogic:
             if self._time.jumped(obs.stamp):
                 self.stage = self._stage_cls(self.rig, self.tracking_params)
                 self.selector.reset()
-            tracks = self.stage.push(obs)
+                self._last_obs = None
+            if self._last_obs is not None and obs.stamp < self._last_obs:
+                self.health.drop("late")  # the filter cannot step back in time
+                return []
+            self._last_obs = obs.stamp
+            try:
+                tracks = self.stage.push(obs)
+            except UserError as exc:
+                self.health.drop("rejected")
+                self.last_error = str(exc)
+                return []
             out: list[Publish] = [
                 (
                     TRACKS,

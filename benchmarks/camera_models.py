@@ -17,6 +17,12 @@ Run: python benchmarks/camera_models.py [--n N] [--repeat R]
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread: the (N, 3) x (3, 3) products here gain nothing from threads, and
+# on a loaded machine OpenBLAS's spinning workers add 100 ms tails to 1 ms calls.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import time
 from functools import partial

@@ -453,7 +453,9 @@ class Camera:
         J_point = (Jc.reshape(2 * n, 3) @ R.T).reshape(n, 2, 3)  # one GEMM, not N small ones
         # X_cam(dtheta) = R^T exp(-[dtheta]x) d  ->  d X_cam / d dtheta = R^T [d]x, and a
         # row vector a times [d]x is a x d.
-        J_rot = np.cross(J_point, d[:, None, :])
+        a0, a1, a2 = J_point[:, :, 0], J_point[:, :, 1], J_point[:, :, 2]
+        d0, d1, d2 = d[:, 0:1], d[:, 1:2], d[:, 2:3]
+        J_rot = np.stack([a1 * d2 - a2 * d1, a2 * d0 - a0 * d2, a0 * d1 - a1 * d0], axis=2)
         return uv, J_point, np.concatenate([J_rot, -J_point], axis=2)
 
     def _project(self, Xc: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
@@ -471,32 +473,39 @@ class Camera:
                     assert Jn is not None
                     j00, j01, j11 = Jn
                     # Jn @ d(x, y)/d X_cam, with d(x, y)/d X_cam = [[1, 0, -x], [0, 1, -y]] / Z
-                    Jd = np.empty(X.shape + (2, 3))
-                    Jd[:, 0, 0] = j00 * iz
-                    Jd[:, 0, 1] = j01 * iz
-                    Jd[:, 0, 2] = -(j00 * x + j01 * y) * iz
-                    Jd[:, 1, 0] = j01 * iz
-                    Jd[:, 1, 1] = j11 * iz
-                    Jd[:, 1, 2] = -(j01 * x + j11 * y) * iz
+                    a = j00 * iz
+                    b = j01 * iz
+                    c = j11 * iz
+                    Jd = (a, b, -(a * x + b * y), b, c, -(b * x + c * y))
                 else:
                     Jd = None
         uv = np.empty(X.shape + (2,))
-        uv[:, 0] = intr.fx * xd + intr.skew * yd + intr.cx
+        uv[:, 0] = intr.fx * xd + intr.cx
+        if intr.skew:
+            uv[:, 0] += intr.skew * yd
         uv[:, 1] = intr.fy * yd + intr.cy
-        uv[~valid] = np.nan
+        all_valid = bool(valid.all())
+        if not all_valid:
+            uv[~valid] = np.nan
         if not jacobian:
             return uv, None
         assert Jd is not None
-        # K[:2, :2] @ Jd, with K upper triangular
-        J = np.empty_like(Jd)
-        J[:, 0] = intr.fx * Jd[:, 0] + intr.skew * Jd[:, 1]
-        J[:, 1] = intr.fy * Jd[:, 1]
-        J[~valid] = np.nan
+        # K[:2, :2] @ d(xd, yd)/d X_cam, K upper triangular; the six entries are built
+        # as flat arrays and interleaved once (cheaper than (N, 2, 3) intermediates).
+        d00, d01, d02, d10, d11, d12 = Jd
+        fx, fy, sk = intr.fx, intr.fy, intr.skew
+        if sk:
+            row0 = (fx * d00 + sk * d10, fx * d01 + sk * d11, fx * d02 + sk * d12)
+        else:
+            row0 = (fx * d00, fx * d01, fx * d02)
+        J = np.stack((*row0, fy * d10, fy * d11, fy * d12), axis=1).reshape(-1, 2, 3)
+        if not all_valid:
+            J[~valid] = np.nan
         return uv, J
 
     def _fisheye_distort(
         self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray, jacobian: bool
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...] | None, np.ndarray]:
         # Fisheye paper eq. 1 with theta = atan2(rho, Z), valid on the whole sphere
         # up to max_theta (OpenCV's atan(r) of X/Z folds rays beyond 90 degrees).
         intr = self.intrinsics
@@ -522,14 +531,9 @@ class Camera:
             (dtheta_d * sincos - theta_d) / (safe_rho * safe_rho * safe_rho),
         )
         dz = -dtheta_d / n2  # ds / dZ
-        J = np.empty(X.shape + (2, 3))
-        J[:, 0, 0] = s + X * X * q
-        J[:, 0, 1] = X * Y * q
-        J[:, 0, 2] = X * dz
-        J[:, 1, 0] = X * Y * q
-        J[:, 1, 1] = s + Y * Y * q
-        J[:, 1, 2] = Y * dz
-        return xd, yd, J, valid
+        xq, yq = X * q, Y * q
+        xyq = Y * xq
+        return xd, yd, (s + X * xq, xyq, X * dz, xyq, s + Y * yq, Y * dz), valid
 
     # ------------------------------------------------------------ back-projection
 

@@ -1,0 +1,88 @@
+"""``uav-camera-array uplink TRACKS.csv --connection URL``: a recording streamed to a
+real pymavlink receiver at its recorded rate (scaled by ``--speed``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_camera_array.cli import main
+from uav_camera_array.mavlink.peer import AutopilotPeer
+
+RATE = 50.0  # Hz of the recording
+N = 25
+
+
+@pytest.fixture
+def tracks_csv(tmp_path):
+    """Track 7 flies east at 2 m/s for N rows; track 9 appears in every other row."""
+    path = tmp_path / "tracks.csv"
+    lines = ["stamp,track_id,x,y,z,vx,vy,vz,sigma"]
+    for i in range(N):
+        t = 1000.0 + i / RATE
+        lines.append(f"{t:.6f},7,{2.0 * i / RATE:.4f},5.0,12.0,2.0,0.0,0.0,0.05")
+        if i % 2 == 0:
+            lines.append(f"{t:.6f},9,-3.0,-3.0,8.0,0.0,0.0,0.0,0.2")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture
+def fast_config(tmp_path):
+    """Rate limit above the recording's rate so every row goes out."""
+    path = tmp_path / "uplink.yaml"
+    path.write_text(
+        "mavlink_uplink:\n  ros__parameters:\n    max_rate: 500.0\n    timesync: {enabled: false}\n"
+    )
+    return path
+
+
+def test_streams_the_busiest_track_at_the_recorded_rate(tracks_csv, fast_config, capsys):
+    with AutopilotPeer() as peer:
+        rc = main(
+            ["uplink", str(tracks_csv), "--connection", f"udpout:127.0.0.1:{peer.port}"]
+            + ["--config", str(fast_config), "--speed", "5"]
+        )
+        got = peer.wait_for("ODOMETRY", count=N, timeout=2.0)
+    assert rc == 0
+    assert len(got) == N
+    # ENU (x east) -> NED (y east); z up 12 -> down -12.
+    np.testing.assert_allclose([m.y for m in got], [2.0 * i / RATE for i in range(N)], atol=1e-4)
+    np.testing.assert_allclose([m.z for m in got], -12.0)
+    # Re-stamped on the recording's time line divided by --speed (to the microsecond),
+    # velocities scaled by --speed so position and velocity stay consistent.
+    gaps = np.diff([m.time_usec for m in got])
+    assert np.all(np.abs(gaps - 1e6 / RATE / 5) <= 1)
+    np.testing.assert_allclose([m.vy for m in got], 10.0, rtol=1e-6)
+    err = capsys.readouterr().err
+    assert "sending track 7" in err and f"{N} sent" in err
+
+
+def test_track_option_picks_another_track(tracks_csv, fast_config):
+    with AutopilotPeer() as peer:
+        rc = main(
+            ["uplink", str(tracks_csv), "--connection", f"udpout:127.0.0.1:{peer.port}"]
+            + ["--config", str(fast_config), "--speed", "10", "--track", "9"]
+        )
+        got = peer.wait_for("ODOMETRY", count=(N + 1) // 2, timeout=2.0)
+    assert rc == 0 and len(got) == (N + 1) // 2
+    np.testing.assert_allclose(
+        [(m.x, m.y, m.z) for m in got], [(-3.0, -3.0, -8.0)] * len(got), atol=1e-6
+    )
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["missing.csv", "--connection", "udpout:127.0.0.1:9"], "missing.csv: cannot read"),
+        (["{csv}", "--connection", "udpout:127.0.0.1"], "link.connection"),
+        (["{csv}", "--connection", "udpout:127.0.0.1:9", "--speed", "0"], "--speed"),
+        (["{csv}", "--connection", "udpout:127.0.0.1:9", "--track", "3"], "track 3 has no rows"),
+    ],
+    ids=["missing-file", "bad-connection", "bad-speed", "absent-track"],
+)
+def test_bad_input_exits_2_with_one_line(tracks_csv, fast_config, capsys, args, message):
+    args = [a.replace("{csv}", str(tracks_csv)) for a in args]
+    assert main(["uplink", *args, "--config", str(fast_config)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("uav-camera-array: ") and message in err[-1]

@@ -85,3 +85,64 @@ def test_suspicious_values_are_warnings_not_errors(tmp_path, capsys):
     assert "principal point (700.0, 239.5) is off the 640x480 sensor" in err
     assert "fy/fx = 1.120" in err
     assert "only one camera" in err
+
+
+# ------------------------------------------------------------------ --bag
+
+
+def three_camera_bag(tmp_path, sizes):
+    """calib/ of three 64x48 cameras and a bag whose streams have ``sizes`` (None: absent)."""
+    from uav_camera_array import messages as M
+    from uav_camera_array.bagio import BagWriter
+
+    T = M.rosbags_types()
+    intr = Intrinsics.create(64, 48, 50.0)
+    rig = Rig(
+        [Camera(f"cam{i}", intr, Pose.look_at([5.0 * i, 0, 1], [0, 100, 20])) for i in range(3)]
+    )
+    save_rig(tmp_path / "calib", rig)
+    with BagWriter(tmp_path / "bag") as bag:
+        kinds = ("compressed", "raw", "camera_info")
+        for i, (size, kind) in enumerate(zip(sizes, kinds)):
+            if size is None:
+                continue
+            w, h = size
+            img = np.zeros((h, w), np.uint8)
+            for k in range(3):  # only the first message per camera is needed
+                stamp = 0.1 * k + 0.01 * i
+                if kind == "compressed":
+                    bag.write(
+                        f"/cam{i}/image_raw/compressed",
+                        M.compressed_image_to_msg(img, stamp, "cam0_optical", T),
+                        stamp,
+                    )
+                elif kind == "raw":
+                    bag.write(
+                        f"/cam{i}/image_raw", M.image_to_msg(img, stamp, "cam1_optical", T), stamp
+                    )
+                else:
+                    info = Intrinsics.create(w, h, 50.0)
+                    bag.write(
+                        f"/cam{i}/camera_info",
+                        M.camera_info_to_msg(info, stamp, "cam2_optical", T),
+                        stamp,
+                    )
+    return tmp_path / "calib", tmp_path / "bag"
+
+
+def test_bag_streams_of_the_calibrated_size_are_reported_as_matching(tmp_path, capsys):
+    calib, bag = three_camera_bag(tmp_path, [(64, 48), (64, 48), None])
+    assert main(["calibrate", "check", str(calib), "--bag", str(bag)]) == 0
+    captured = capsys.readouterr()
+    assert "cam0       64x48 on /cam0/image_raw/compressed: matches" in captured.out
+    assert "cam1       64x48 on /cam1/image_raw: matches" in captured.out
+    assert "warning: " in captured.err and "no stream for camera cam2" in captured.err
+
+
+def test_bag_stream_of_another_size_exits_2_naming_camera_and_sizes(tmp_path, capsys):
+    calib, bag = three_camera_bag(tmp_path, [(64, 48), (64, 48), (80, 60)])
+    assert main(["calibrate", "check", str(calib), "--bag", str(bag)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith(f"uav-camera-array: {calib / 'cam2.yaml'}: image_width/image_height")
+    assert "64x48 calibrated, but the cam2 stream delivers 80x60" in err

@@ -2,9 +2,12 @@
 
 Prints, per camera, the distortion model, image size, field of view, focal
 length, position and pointing; then the baselines between every pair of
-cameras. Bad files exit 2 with the one-line :class:`CalibrationError`;
-suspicious but loadable values (principal point off the sensor, strongly
-non-square pixels, coincident cameras, a single camera) are warnings.
+cameras. With ``--bag``, each camera's calibrated image size is also checked
+against the first image (or camera_info) of its stream in a recording. Bad
+files, and a stream whose size disagrees, exit 2 with the one-line
+:class:`CalibrationError`; suspicious but loadable values (principal point off
+the sensor, strongly non-square pixels, coincident cameras, a single camera, a
+camera without a stream in the bag) are warnings.
 """
 
 from __future__ import annotations
@@ -35,6 +38,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "every field, and summarise the rig. Exits 2 with a one-line reason on bad input.",
     )
     parser.add_argument("calib", type=Path, metavar="DIR", help="calibration folder")
+    parser.add_argument(
+        "--bag",
+        type=Path,
+        metavar="BAG",
+        help="also check each camera's image size against its stream in this rosbag2 "
+        "(/<camera>/image_raw[/compressed] or /<camera>/camera_info)",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON instead")
     parser.set_defaults(func=run)
 
@@ -105,6 +115,65 @@ def rig_warnings(rig: Rig) -> list[str]:
     return out
 
 
+def stream_topics(name: str) -> tuple[str, ...]:
+    """The bag topics that carry camera ``name``'s image size (CONTRACTS.md)."""
+    return (f"/{name}/image_raw", f"/{name}/image_raw/compressed", f"/{name}/camera_info")
+
+
+def stream_sizes(bag: Path, rig: Rig) -> dict[str, tuple[int, int, str]]:
+    """``{camera: (width, height, topic)}`` from the first sized message of each camera's
+    stream in ``bag``; cameras without a stream are absent.
+
+    Reads only until every camera that has a stream has delivered one message.
+
+    Raises:
+        BagError: the bag cannot be opened or is damaged.
+        MessageError: a compressed image cannot be decoded.
+    """
+    from ..bagio import BagReader
+    from ..messages import image_from_msg
+
+    owner = {t: cam for cam in rig.names for t in stream_topics(cam)}
+    sizes: dict[str, tuple[int, int, str]] = {}
+    with BagReader(bag, topics=list(owner)) as reader:
+        present = {owner[t] for t in reader.topics if t in owner}
+        if not present:
+            return sizes
+        for m in reader.messages():
+            cam = owner[m.topic]
+            if cam in sizes:
+                continue
+            if m.msgtype.endswith("CompressedImage"):
+                h, w = image_from_msg(m.msg).shape[:2]
+            else:
+                w, h = int(m.msg.width), int(m.msg.height)
+            sizes[cam] = (int(w), int(h), m.topic)
+            if len(sizes) == len(present):
+                break
+    return sizes
+
+
+def check_streams(bag: Path, rig: Rig) -> tuple[list[str], list[str]]:
+    """Check every camera's calibrated size against ``bag``: (report lines, warnings).
+
+    Raises:
+        CalibrationError: the first camera whose stream size disagrees.
+        BagError: the bag is unusable.
+    """
+    sizes = stream_sizes(bag, rig)
+    lines, warnings = [f"image sizes in {bag}"], []
+    for name in rig.names:
+        if name not in sizes:
+            warnings.append(
+                f"{bag}: no stream for camera {name} ({', '.join(stream_topics(name))})"
+            )
+            continue
+        w, h, topic = sizes[name]
+        rig.check_image_size(name, w, h)
+        lines.append(f"  {name:<10} {w}x{h} on {topic}: matches")
+    return lines, warnings
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     """The human-readable report of :func:`rig_summary`."""
     cams = summary["cameras"]
@@ -140,18 +209,27 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     """Load, validate and summarise ``args.calib``; returns 0.
 
     Raises:
-        CalibrationError: any unusable file or field (the CLI prints it and exits 2).
+        CalibrationError: any unusable file or field, or (``--bag``) a stream whose
+            image size disagrees with the calibration (the CLI prints it, exits 2).
+        BagError: ``--bag`` names an unusable bag.
     """
     out = out if out is not None else sys.stdout
     err = err if err is not None else sys.stderr
     rig = load_rig(args.calib)
     summary = rig_summary(rig)
+    warnings = rig_warnings(rig)
+    stream_lines: list[str] = []
+    if getattr(args, "bag", None) is not None:
+        stream_lines, stream_warnings = check_streams(args.bag, rig)
+        warnings += stream_warnings
     if args.json:
-        summary["warnings"] = rig_warnings(rig)
+        summary["warnings"] = warnings
         json.dump(summary, out, indent=2)
         out.write("\n")
     else:
         out.write(format_summary(summary) + "\n")
-        for warning in rig_warnings(rig):
+        if stream_lines:
+            out.write("\n" + "\n".join(stream_lines) + "\n")
+        for warning in warnings:
             err.write(f"warning: {warning}\n")
     return 0

@@ -384,3 +384,33 @@ def test_undistortion_returns_the_ray_inside_the_fold_and_nan_beyond_its_image()
     np.testing.assert_allclose(cam.normalized(uv), [[r_inner, 0.0]], atol=1e-14)
     beyond = np.array([[intr.cx + 1000.0 * 0.6, intr.cy]])  # r_d = 0.6 > 0.544: no ray
     assert np.isnan(cam.bearings(beyond)).all() and np.isnan(cam.normalized(beyond)).all()
+
+
+@pytest.mark.parametrize("model", ["plumb_bob", "rational_polynomial", "equidistant"])
+def test_project_matches_opencv_for_random_coefficients(model):
+    # Coefficient magnitudes span real lenses; sampled fields stay inside each draw's
+    # one-to-one range (checked by the bearings round trip of the same points).
+    rng = np.random.default_rng(SEED + 1)
+    scale = {
+        "plumb_bob": [0.3, 0.1, 2e-3, 2e-3, 0.02],
+        "rational_polynomial": [0.5, 0.1, 2e-3, 2e-3, 0.02, 0.5, 0.1, 0.02],
+        "equidistant": [0.05, 0.01, 2e-3, 3e-4],
+    }[model]
+    for _ in range(20):
+        D = rng.uniform(-1, 1, len(scale)) * scale
+        if model == "rational_polynomial":
+            D[5:] = np.abs(D[5:])  # a denominator that cannot vanish in the field
+        K = np.array([[rng.uniform(300, 3000), 0, rng.uniform(400, 600)], [0, 0, 0], [0, 0, 1.0]])
+        K[1, 1] = K[0, 0] * rng.uniform(0.98, 1.02)
+        K[1, 2] = rng.uniform(300, 500)
+        cam = Camera("c", Intrinsics(1000, 800, K, model, D), random_pose(rng))
+        Xc = sample_camera_points(rng, model, 500, max_theta=np.radians(80.0))
+        if model != "equidistant":
+            Xc[:, :2] *= 0.6  # |x/z| <= 0.36: inside the fold of every draw
+        Xw = cam.camera_to_world(Xc)
+        np.testing.assert_allclose(
+            cam.project(Xw), opencv_project(cam, Xw), rtol=0, atol=OPENCV_TOL_PX
+        )
+        np.testing.assert_allclose(
+            cam.bearings(cam.project(Xw)), geometry.unit(Xc), rtol=0, atol=1e-11
+        )

@@ -160,7 +160,7 @@ def test_replay_writes_csvs_report_and_evaluation(replayed):
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "ok"
     assert report["counts"]["frames"] == {"cam0": 60, "cam1": 60, "cam2": 60}
-    assert set(report["stages"]) == {"read", "decode", "detect", "associate", "track", "write"}
+    assert set(report["stages"]) == {"read", "deserialize", "detect", "associate", "track", "write"}
     assert report["realtime_factor"] > 0
     assert report["counts"]["truth_rows"] == 60
     assert "evaluation" in report and report["evaluation"]["truth"] == "/ground_truth/tracks"

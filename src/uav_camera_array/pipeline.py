@@ -1,28 +1,34 @@
 """Offline replay of a rosbag2 through the whole pipeline, with the nodes' own code.
 
-The ROS nodes are thin wrappers: a message comes in, :mod:`.messages` turns it
-into plain data, a stage object (one detector per camera from
+The ROS nodes are thin rclpy wrappers around plain logic classes
+(:mod:`.ros.logic`): a message comes in, :mod:`.messages` turns it into plain
+data, a stage object (one detector per camera from
 :func:`.detection.make_detector`, :class:`.association.AssociatorStage`,
 :class:`.tracking.TrackerStage`, :class:`.selection.TargetSelector`) does the
 work, and :mod:`.messages` turns the result back into messages. :func:`replay`
-wires exactly those objects and functions together over a recorded bag, so a
-replay exercises what runs on the robot, and writes what the nodes would have
-published into an output bag (plus CSVs and a JSON report).
+drives exactly those logic classes, with the nodes' parameters split as the
+nodes split them, over a recorded bag, and writes what they publish into an
+output bag (plus CSVs and a JSON report), so a replay exercises what runs on
+the robot.
 
-Streaming and memory: :class:`.bagio.BagReader` yields one message at a time in
-log-time order; images go to bounded worker lanes and come back in submission
-order, so at most ``max_inflight`` decoded images exist at once whatever the bag
-length. All outputs are written incrementally and closed in ``finally`` blocks:
-a corrupt message is skipped and counted, a fatal error still leaves the CSVs,
-the output bag and ``report.json`` of everything processed before it.
+Streaming and memory: :class:`.bagio.BagReader` yields one raw record at a time
+in log-time order; images go to bounded worker lanes and come back in
+submission order, so at most :data:`MAX_INFLIGHT` images are held whatever the
+bag length. All outputs are written incrementally and closed in ``finally``
+blocks: a message that does not deserialise is skipped and counted, a fatal
+error still leaves the CSVs, the output bag and ``report.json`` of everything
+processed before it.
 
-Parallelism: decoding (PNG) and detection of different cameras run in parallel
-lanes. A camera always goes to the same lane, so its detector (ViBe is
-stateful) sees its frames in order, in one thread or process. Results are
-consumed strictly in submission order, which makes the output independent of
-scheduling. ``executor="thread"`` shares memory (cv2 releases the GIL in
-``imdecode`` and most image kernels); ``executor="process"`` sidesteps the GIL
-for the Python parts of detection at the cost of pickling each message.
+Parallelism: deserialising, decoding (PNG) and detection of different cameras
+run in parallel lanes. A camera always goes to the same lane, so its detector
+(ViBe is stateful) sees its frames in order. Results are consumed strictly in
+submission order and only when the lanes are full, which fixes the
+interleaving with association and tracking (and the ``/uav/tracks`` fed back
+to the detectors' ROI mode and the associator): the output does not depend on
+scheduling or on the number of workers. ``executor="thread"`` shares memory
+(cv2 releases the GIL in ``imdecode`` and its image kernels);
+``executor="process"`` also runs the Python parts of detection in parallel, at
+the cost of pickling each raw image record to its worker.
 """
 
 from __future__ import annotations
@@ -45,7 +51,6 @@ import numpy as np
 from . import config as config_mod
 from .errors import UserError
 from .progress import Progress
-from .types import DetectionFrame, Detections, Observations
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +83,13 @@ OUTPUT_TOPICS = {
 DETECTOR_NODE = "detector"
 ASSOCIATOR_NODE = "associator"
 TRACKER_NODE = "tracker"
+
+
+EXECUTORS = ("thread", "process", "inline")
+# Frames in flight between reading and association. Fixed (not per worker) because
+# it sets how old the /uav/tracks fed back to the detectors and the associator are,
+# so results do not depend on --workers; 8 keeps two cores busy and memory small.
+MAX_INFLIGHT = 8
 
 
 class ReplayError(UserError):
@@ -154,7 +166,8 @@ class ReplayStats:
 
     stages: dict[str, StageTimer] = field(
         default_factory=lambda: {
-            k: StageTimer() for k in ("read", "decode", "detect", "associate", "track", "write")
+            k: StageTimer()
+            for k in ("read", "deserialize", "detect", "associate", "track", "write")
         }
     )
     messages: collections.Counter = field(default_factory=collections.Counter)
@@ -244,73 +257,110 @@ class ReplayResult:
 
 @dataclass(frozen=True)
 class FrameResult:
-    """One camera frame after decode + detection (or why it was dropped)."""
+    """One camera frame after the detector node's logic: its detections message, or why not.
+
+    ``detections``: the ``/<camera>/detections`` PointCloud2 the detector node
+    publishes (None when dropped); ``problem``: ``"deserialize"``, ``"decode"``,
+    ``"size"`` or another drop reason of the node, with a one-line ``message``.
+    """
 
     camera: str
     stamp: float
-    detections: Detections | None
-    decode_s: float = 0.0
+    detections: Any
+    deserialize_s: float = 0.0
     detect_s: float = 0.0
-    problem: str | None = None  # "size" | "decode"
+    problem: str | None = None
     message: str = ""
 
 
 class _Lane:
-    """Detectors of some cameras, run in one thread or process (see the module docstring)."""
+    """The detector node's logic for some cameras, run in one thread or process.
 
-    def __init__(self, rig, detector_params: Mapping[str, Any], cameras: Sequence[str]) -> None:
-        from .detection import make_detector
+    :class:`~.ros.logic.DetectorLogic` is what the ``detector`` node calls per
+    image: decode (:func:`.messages.image_from_msg`), size check against the
+    calibration, the camera's own detector (ROI around the tracks it was given),
+    and :func:`.messages.detections_to_msg`.
+    """
+
+    def __init__(self, rig, cameras: Sequence[str], detector_params: Any, node_params: Any) -> None:
+        from .messages import rosbags_types
+        from .ros.logic import DetectorLogic
 
         self.rig = rig
-        self.detectors = {name: make_detector(detector_params) for name in cameras}
+        self.now = 0.0
+        self.typestore = rosbags_types().typestore
+        self.logic = DetectorLogic(
+            rig, cameras, detector_params, node_params, rosbags_types(), lambda: self.now
+        )
+        self._explained: set[tuple[str, str]] = set()
 
-    def run(self, camera: str, stamp: float, msg: Any, msgtype: str | None = None) -> FrameResult:
-        """Deserialise (when given CDR bytes and ``msgtype``), decode, check size, detect.
+    def run(
+        self, camera: str, stamp: float, data: Any, msgtype: str | None, tracks: Any = None
+    ) -> FrameResult:
+        """Deserialise ``data`` (CDR bytes of ``msgtype``; a message if ``msgtype`` is None),
+        hand the latest ``/uav/tracks`` (if any) and the image to the detector logic.
 
-        Never raises for bad data: the frame comes back with ``problem`` set
-        (``"deserialize"``, ``"decode"`` or ``"size"``) and the reason.
+        Never raises for bad data: the frame comes back with ``problem`` set.
         """
-        from .messages import image_from_msg, rosbags_types, stamp_from_msg
-
         t0 = time.perf_counter()
+        msg = data
         if msgtype is not None:
             try:
-                msg = rosbags_types().typestore.deserialize_cdr(msg, msgtype)
-                stamp = stamp_from_msg(msg.header.stamp)
+                msg = self.typestore.deserialize_cdr(data, msgtype)
             except Exception as exc:  # noqa: BLE001 - any deserialiser failure is one bad message
-                reason = (
-                    str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                )
                 return FrameResult(
-                    camera, stamp, None, time.perf_counter() - t0, 0.0, "deserialize", reason
+                    camera, stamp, None, time.perf_counter() - t0, 0.0, "deserialize", _reason(exc)
                 )
+        t1 = time.perf_counter()
+        if tracks is not None:
+            self.logic.on_tracks(tracks)
+        self.now = stamp
+        health = self.logic.health[camera]
+        before = collections.Counter(health.dropped)
+        published = self.logic.on_image(camera, msg)
+        t2 = time.perf_counter()
+        if published:
+            return FrameResult(camera, stamp, published[0][1], t1 - t0, t2 - t1)
+        reasons = list(collections.Counter(health.dropped) - before) or ["dropped"]
+        return FrameResult(
+            camera,
+            stamp,
+            None,
+            t1 - t0,
+            t2 - t1,
+            reasons[0],
+            self._explain(camera, msg, reasons[0]),
+        )
+
+    def _explain(self, camera: str, msg: Any, reason: str) -> str:
+        # The node only counts drops; the first of each kind per camera gets the
+        # reason in words (decoding once more is cheap next to a dropped stream).
+        if (camera, reason) in self._explained:
+            return ""
+        self._explained.add((camera, reason))
+        from .messages import image_from_msg
+
         try:
             image = image_from_msg(msg)
-        except (UserError, ValueError) as exc:
-            return FrameResult(
-                camera, stamp, None, time.perf_counter() - t0, 0.0, "decode", str(exc)
-            )
-        t1 = time.perf_counter()
-        height, width = image.shape[:2]
-        try:
-            self.rig.check_image_size(camera, width, height)
+            self.rig.check_image_size(camera, image.shape[1], image.shape[0])
         except UserError as exc:
-            return FrameResult(camera, stamp, None, t1 - t0, 0.0, "size", str(exc))
-        detections = self.detectors[camera].detect(image)
-        return FrameResult(camera, stamp, detections, t1 - t0, time.perf_counter() - t1)
+            return str(exc)
+        return f"camera {camera}: frame dropped by the detector ({reason})"
 
 
 _PROCESS_LANE: _Lane | None = None
 
 
-def _process_init(rig, detector_params, cameras) -> None:
+def _process_init(rig, cameras, detector_params, node_params) -> None:
     global _PROCESS_LANE
-    _PROCESS_LANE = _Lane(rig, detector_params, cameras)
+    _PROCESS_LANE = _Lane(rig, cameras, detector_params, node_params)
 
 
-def _process_run(camera: str, stamp: float, msg: Any, msgtype: str | None) -> FrameResult:
+def _process_run(
+    camera: str, stamp: float, data: Any, msgtype: str | None, tracks: Any
+) -> FrameResult:
     assert _PROCESS_LANE is not None, "worker process not initialised"
-    return _PROCESS_LANE.run(camera, stamp, msg, msgtype)
+    return _PROCESS_LANE.run(camera, stamp, data, msgtype, tracks)
 
 
 class _Done:
@@ -319,50 +369,55 @@ class _Done:
     def __init__(self, value: FrameResult) -> None:
         self._value = value
 
-    def done(self) -> bool:
-        return True
-
     def result(self) -> FrameResult:
         return self._value
 
+    def cancel(self) -> bool:
+        return False
+
 
 class DetectionLanes:
-    """Ordered, bounded parallel decode + detection, one lane per worker.
+    """Ordered, bounded parallel deserialise + decode + detection, one lane per worker.
 
-    ``submit`` returns at once unless ``max_inflight`` frames are pending, in
-    which case the oldest is waited for and returned (back-pressure keeps memory
-    flat). ``ready()`` yields finished frames in submission order.
+    A camera always runs in the same lane (its detector is stateful). Frames
+    come back strictly in submission order, and only when more than
+    ``max_inflight`` are pending: the interleaving of detection with the
+    association and tracking that consume it (and feed ``/uav/tracks`` back to
+    the detectors for ROI mode) is then fixed by the bag alone, so the output
+    does not depend on scheduling, and at most ``max_inflight`` frames are held.
     """
 
     def __init__(
         self,
         rig,
         cameras: Sequence[str],
-        detector_params: Mapping[str, Any],
+        detector_params: Any,
+        node_params: Any,
         workers: int,
         executor: str = "thread",
         max_inflight: int | None = None,
     ) -> None:
-        if executor not in ("thread", "process", "inline"):
-            raise ReplayError(f"--executor: expected thread, process or inline, got {executor!r}")
-        self.workers = max(1, int(workers))
-        self.executor = executor if self.workers > 1 or executor == "process" else "inline"
-        self.max_inflight = max_inflight or 4 * self.workers
+        if executor not in EXECUTORS:
+            raise ReplayError(f"executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
         names = list(cameras)
+        self.workers = max(1, min(int(workers), len(names) or 1))
+        self.executor = "inline" if self.workers == 1 and executor == "thread" else executor
+        self.max_inflight = max_inflight or MAX_INFLIGHT
         self.lane_of = {name: i % self.workers for i, name in enumerate(names)}
         groups = [[n for n in names if self.lane_of[n] == i] for i in range(self.workers)]
         self._pending: collections.deque = collections.deque()
         self._lanes: list[_Lane] = []
         self._pools: list[cf.Executor] = []
-        if self.executor == "inline":
-            self._lanes = [_Lane(rig, detector_params, names)]
-            self.lane_of = {n: 0 for n in names}
-        elif self.executor == "thread":
-            self._lanes = [_Lane(rig, detector_params, g) for g in groups]
+        self._tracks: Any = None
+        self._tracks_version = 0
+        self._sent = [0] * self.workers
+        if self.executor in ("inline", "thread"):
+            self._lanes = [_Lane(rig, g, detector_params, node_params) for g in groups]
+        if self.executor == "thread":
             self._pools = [
                 cf.ThreadPoolExecutor(1, thread_name_prefix=f"lane{i}") for i in range(self.workers)
             ]
-        else:
+        elif self.executor == "process":
             import multiprocessing as mp
 
             ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
@@ -371,42 +426,49 @@ class DetectionLanes:
                     1,
                     mp_context=ctx,
                     initializer=_process_init,
-                    initargs=(rig, dict(detector_params), g),
+                    initargs=(rig, g, detector_params, node_params),
                 )
                 for g in groups
             ]
 
+    def set_tracks(self, msg: Any) -> None:
+        """The latest ``/uav/tracks``; each lane gets it with its next frame (ROI mode)."""
+        self._tracks = msg
+        self._tracks_version += 1
+
     def submit(
-        self, camera: str, stamp: float, msg: Any, msgtype: str | None = None
+        self, camera: str, stamp: float, data: Any, msgtype: str | None
     ) -> list[FrameResult]:
-        """Queue a frame's image message (or its CDR bytes with ``msgtype``).
+        """Queue a frame's image (CDR bytes of ``msgtype``, or a message if ``msgtype`` is None).
 
         Returns the frames that had to be collected to make room, in order.
         """
         lane = self.lane_of[camera]
+        tracks = None
+        if self._sent[lane] != self._tracks_version:
+            tracks, self._sent[lane] = self._tracks, self._tracks_version
         if self.executor == "inline":
-            self._pending.append(_Done(self._lanes[0].run(camera, stamp, msg, msgtype)))
+            self._pending.append(_Done(self._lanes[0].run(camera, stamp, data, msgtype, tracks)))
         elif self.executor == "thread":
             self._pending.append(
-                self._pools[lane].submit(self._lanes[lane].run, camera, stamp, msg, msgtype)
+                self._pools[lane].submit(
+                    self._lanes[lane].run, camera, stamp, data, msgtype, tracks
+                )
             )
         else:
             self._pending.append(
-                self._pools[lane].submit(_process_run, camera, stamp, msg, msgtype)
+                self._pools[lane].submit(_process_run, camera, stamp, data, msgtype, tracks)
             )
+        return self._overflow()
+
+    def put(self, frame: FrameResult) -> list[FrameResult]:
+        """Queue an already-detected frame (a recorded detections message) behind earlier ones."""
+        self._pending.append(_Done(frame))
+        return self._overflow()
+
+    def _overflow(self) -> list[FrameResult]:
         out = []
         while len(self._pending) > self.max_inflight:
-            out.append(self._pending.popleft().result())
-        return out
-
-    def put(self, frame: FrameResult) -> None:
-        """Queue an already-detected frame (a detections message) behind earlier images."""
-        self._pending.append(_Done(frame))
-
-    def ready(self) -> list[FrameResult]:
-        """Frames finished so far, in submission order (stops at the first unfinished)."""
-        out = []
-        while self._pending and self._pending[0].done():
             out.append(self._pending.popleft().result())
         return out
 
@@ -420,12 +482,16 @@ class DetectionLanes:
     def close(self) -> None:
         """Stop the workers (pending work is cancelled)."""
         for fut in self._pending:
-            if hasattr(fut, "cancel"):
-                fut.cancel()
+            fut.cancel()
         self._pending.clear()
         for pool in self._pools:
             pool.shutdown(wait=True, cancel_futures=True)
         self._pools = []
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
 
 
 # --------------------------------------------------------------------------- topics
@@ -504,18 +570,58 @@ def _split_topic(topic: str) -> tuple[str, str]:
 # --------------------------------------------------------------------------- replay
 
 
-def stage_parameters(config_paths: Sequence[str | Path] | None) -> dict[str, dict[str, Any]]:
-    """The detector, associator and tracker nodes' parameters from ``config_paths``.
+@dataclass(frozen=True)
+class NodeSettings:
+    """One node's settings as the node builds them: its own and its stage's."""
 
-    ``None`` means the package's ``config/``; raises :class:`~.config.ConfigError`.
+    node: Any
+    stage: Any
+    ignored: tuple[str, ...] = ()
+
+
+def node_settings(config_paths: Sequence[str | Path] | None) -> dict[str, NodeSettings]:
+    """The detector, associator and tracker nodes' settings from ROS 2 parameter files.
+
+    Each node's parameters (``/**`` then its own section) are split into the
+    groups the node declares (:class:`~.ros.params.SettingsGroup`: shared, the
+    node's own, its stage's), exactly as the node does; names no group owns are
+    listed in ``ignored`` (a ROS node would not declare them either).
+    ``config_paths`` None means the package's ``config/``.
+
+    Raises:
+        ConfigError: a file is unreadable or a value is invalid (names file and parameter).
     """
+    from . import association, detection, tracking
+    from .ros import logic
+    from .ros.params import SettingsGroup
+
     paths = default_config_paths() if config_paths is None else [Path(p) for p in config_paths]
-    if not paths:
-        return {DETECTOR_NODE: {}, ASSOCIATOR_NODE: {}, TRACKER_NODE: {}}
-    return {
-        node: config_mod.load_parameters(paths, node)
-        for node in (DETECTOR_NODE, ASSOCIATOR_NODE, TRACKER_NODE)
+    spec = {
+        DETECTOR_NODE: (
+            logic.DetectorNodeParams,
+            logic.stage_params_class(detection.make_detector, detection, "DetectorParams"),
+        ),
+        ASSOCIATOR_NODE: (
+            logic.AssociatorNodeParams,
+            logic.stage_params_class(association.AssociatorStage, association, "AssociationParams"),
+        ),
+        TRACKER_NODE: (
+            logic.TrackerNodeParams,
+            logic.stage_params_class(tracking.TrackerStage, tracking, "TrackerStageParams"),
+        ),
     }
+    out: dict[str, NodeSettings] = {}
+    for node, (node_cls, stage_cls) in spec.items():
+        flat = config_mod.flatten(config_mod.load_parameters(paths, node)) if paths else {}
+        groups = [SettingsGroup(logic.SharedParams, node), SettingsGroup(node_cls, node)]
+        if stage_cls is not None:
+            groups.append(SettingsGroup(stage_cls, node))
+        for group in groups:
+            group.load(flat)
+        ignored = tuple(sorted(k for k in flat if not any(g.owns(k) for g in groups)))
+        stage = groups[2].settings if stage_cls is not None else {}
+        out[node] = NodeSettings(groups[1].settings, stage, ignored)
+    return out
 
 
 def find_truth(bag: Path) -> Path | None:
@@ -605,11 +711,13 @@ def replay(
     """Run detection → association → triangulation/tracking over ``bag``; write ``out``/.
 
     ``out``/ gets ``detections.csv``, ``tracks.csv``, ``bag/`` (unless
-    ``write_bag`` is false), ``report.json`` and, with ground truth (the bag's
-    ``/ground_truth/tracks``, a ``truth.csv`` beside it, or ``truth``), the
-    evaluation in the report and its plots. ``workers``: parallel decode +
-    detection lanes (default: the CPU count). ``progress``: None shows the bar
-    when ``stream`` is a terminal.
+    ``write_bag`` is false: every topic the nodes publish), ``report.json`` and,
+    with ground truth (``truth``, else the bag's ``/ground_truth/tracks``, else a
+    ``truth.csv`` in or beside the bag), the evaluation in the report and its
+    plots. ``config``: ROS 2 parameter files or folders (None: the package's
+    ``config/``). ``workers``: parallel detection lanes (default: the CPU
+    count); ``executor``: ``thread``, ``process`` or ``inline``. ``progress``:
+    None shows the bar when ``stream`` (default stderr) is a terminal.
 
     Raises:
         ReplayError: a missing bag, no usable topic, an unusable output folder,
@@ -625,21 +733,23 @@ def replay(
     out_dir = Path(out)
     if not bag.exists():
         raise ReplayError(f"{bag}: no such rosbag2 (a folder with metadata.yaml, or a .bag file)")
+    if executor not in EXECUTORS:
+        raise ReplayError(f"executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
     rig = load_rig(calib)
-    params = stage_parameters(config)
-    truth_csv = Path(truth) if truth is not None else find_truth(bag)
-    if truth_csv is not None and not truth_csv.is_file():
-        raise ReplayError(f"{truth_csv}: no such ground-truth file (--truth)")
+    settings = node_settings(config)
+    if truth is not None and not Path(truth).is_file():
+        raise ReplayError(f"{truth}: no such ground-truth file (--truth)")
     with BagReader(bag) as probe:
         infos = probe.topics
     plan = plan_topics({t: i.msgtype for t, i in infos.items()}, rig.names)
+    truth_csv = Path(truth) if truth is not None else (None if plan.truth else find_truth(bag))
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ReplayError(
             f"{out_dir}: cannot create the output folder: {exc.strerror or exc}"
         ) from exc
-    run = _ReplayRun(bag, rig, params, plan, infos, stream if stream is not None else sys.stderr)
+    run = _ReplayRun(bag, rig, settings, plan, infos, stream if stream is not None else sys.stderr)
     run.execute(
         out_dir,
         workers=workers if workers is not None else (os.cpu_count() or 1),
@@ -656,10 +766,11 @@ def replay(
         "inputs": {
             "images": dict(plan.images),
             "detections": dict(plan.detections),
-            "truth": plan.truth,
+            "truth": str(truth_csv) if truth_csv is not None else plan.truth,
         },
         "workers": run.workers,
         "executor": run.executor,
+        "ignored_parameters": {n: list(s.ignored) for n, s in settings.items() if s.ignored},
     }
     report.update(run.stats.to_dict())
     result = ReplayResult(out_dir, report, files=dict(run.files))
@@ -678,32 +789,36 @@ def replay(
 
 
 class _ReplayRun:
-    """One replay: the stage objects, the outputs and the counters (see :func:`replay`)."""
+    """One replay: the nodes' logic objects, the outputs and the counters (see :func:`replay`).
 
-    def __init__(
-        self, bag: Path, rig, params, plan: TopicPlan, topics: Mapping[str, Any], stream
-    ) -> None:
+    The associator and tracker run as :class:`~.ros.logic.AssociatorLogic` and
+    :class:`~.ros.logic.TrackerLogic`, the classes their nodes wrap: detections
+    messages in, observations messages out, tracks/markers/pose/odometry out,
+    ``/uav/tracks`` fed back to the associator (ghost resolution) and to the
+    detectors (ROI mode) as the nodes subscribe to it. Their clock is the bag's
+    time (``use_sim_time``).
+    """
+
+    def __init__(self, bag: Path, rig, settings: Mapping[str, NodeSettings], plan: TopicPlan,
+                 topics: Mapping[str, Any], stream) -> None:  # fmt: skip
         from . import messages
-        from .association import AssociatorStage
-        from .selection import TargetSelector
-        from .tracking import TrackerStage
+        from .ros import logic
 
         self.bag = bag
         self.rig = rig
-        self.params = params
+        self.settings = settings
         self.plan = plan
         self.stream = stream
         self.msg = messages
+        self.logic = logic
         self.types = messages.rosbags_types()
         self.stats = ReplayStats()
-        self.associator = AssociatorStage(
-            rig, _stage_settings(AssociatorStage, params[ASSOCIATOR_NODE], ASSOCIATOR_NODE)
-        )
-        self.tracker = TrackerStage(
-            rig, _stage_settings(TrackerStage, params[TRACKER_NODE], TRACKER_NODE)
-        )
-        # The tracker node's parameters carry selection.* (TrackerStageParams.selection).
-        self.selector = TargetSelector(getattr(self.tracker.params, "selection", None))
+        self.now = 0.0
+        clock = lambda: self.now  # noqa: E731 - the nodes' ROS clock: bag time
+        a, t = settings[ASSOCIATOR_NODE], settings[TRACKER_NODE]
+        self.associator = logic.AssociatorLogic(rig, rig.names, a.stage, a.node, self.types, clock)
+        self.tracker = logic.TrackerLogic(rig, t.stage, t.node, self.types, clock)
+        self.lanes: DetectionLanes | None = None
         self.truth_rows: list[tuple] = []
         self.track_rows: list[tuple] = []
         self.error: BaseException | None = None
@@ -714,6 +829,11 @@ class _ReplayRun:
         self._last_diag = -math.inf
         self._tf_written = False
         self._image_topic = {cam: topic for topic, cam in plan.images.items()}
+        for node, s in settings.items():
+            if s.ignored:
+                self.stats.warn(
+                    f"{node}: parameters not used by the {node} node: {', '.join(s.ignored)}"
+                )
         for topic, msgtype in plan.unknown.items():
             self.stats.unknown_topics[topic] = _count_of(topics.get(topic))
             self.stats.warn(f"{bag}: topic {topic} ({msgtype}) is not a pipeline input; ignored")
@@ -722,10 +842,9 @@ class _ReplayRun:
             self.stats.warn(
                 f"{bag}: {topic} ignored: camera {cam} has images, which are re-detected"
             )
-        self.cameras_fed = [
-            c for c in rig.names if c in set(plan.images.values()) | set(plan.detections.values())
-        ]
-        unfed = [c for c in rig.names if c not in self.cameras_fed]
+        fed = set(plan.images.values()) | set(plan.detections.values())
+        self.cameras_fed = [c for c in rig.names if c in fed]
+        unfed = [c for c in rig.names if c not in fed]
         if unfed:
             self.stats.warn(
                 f"{bag}: no images or detections for calibrated camera(s) {', '.join(unfed)}"
@@ -736,42 +855,38 @@ class _ReplayRun:
     def execute(
         self, out_dir: Path, workers: int, executor: str, write_bag: bool, progress: bool | None
     ) -> None:
-        """Stream the bag through the stages; never raises (the error is kept in ``self.error``)."""
+        """Stream the bag through the nodes' logic; never raises (the error is kept in ``self.error``)."""
         from .bagio import BagReader
 
         t_start = time.perf_counter()
-        lanes: DetectionLanes | None = None
         self.workers, self.executor = workers, executor
         try:
-            out_topics = [(f"/{c}/detections", CLOUD_TYPE) for c in self.cameras_fed]
+            out_topics = [(self.logic.detections_topic(c), CLOUD_TYPE) for c in self.cameras_fed]
             self.outputs = _Outputs(out_dir, write_bag, out_topics + list(OUTPUT_TOPICS.items()))
             self.files = self.outputs.files
-            lanes = DetectionLanes(
-                self.rig,
-                list(self.plan.images.values()),
-                self.params[DETECTOR_NODE],
-                workers,
-                executor,
+            d = self.settings[DETECTOR_NODE]
+            self.lanes = DetectionLanes(
+                self.rig, list(self.plan.images.values()), d.stage, d.node, workers, executor
             )
-            self.workers, self.executor = lanes.workers, lanes.executor
+            self.workers, self.executor = self.lanes.workers, self.lanes.executor
             with BagReader(self.bag, self.plan.read_topics) as reader:
                 show = (
                     progress
                     if progress is not None
                     else bool(getattr(self.stream, "isatty", lambda: False)())
                 )
-                self._stream(reader, lanes, show)
+                self._stream(reader, show)
         except BaseException as exc:  # noqa: BLE001 - kept, outputs closed, re-raised by replay()
             self.error = exc
         finally:
-            if lanes is not None:
-                lanes.close()
+            if self.lanes is not None:
+                self.lanes.close()
             for problem in self.outputs.close() if self.outputs is not None else []:
                 self.stats.warn(problem)
             self.stats.wall_s = time.perf_counter() - t_start
 
-    def _stream(self, reader, lanes: DetectionLanes, show: bool) -> None:
-        plan, stats, msg = self.plan, self.stats, self.msg
+    def _stream(self, reader, show: bool) -> None:
+        plan, stats, lanes = self.plan, self.stats, self.lanes
         read = stats.stages["read"]
         with Progress(
             "replay", total=reader.message_count, unit="msg", stream=self.stream, force=show
@@ -785,27 +900,19 @@ class _ReplayRun:
                 stats.messages[m.topic] += 1
                 if m.topic in plan.images:
                     stats.stamp(m.stamp)
+                    self.now = max(self.now, m.stamp)
                     for fr in lanes.submit(plan.images[m.topic], m.stamp, m.msg, m.msgtype):
                         self._frame(fr)
                 elif m.topic in plan.detections:
-                    cam = plan.detections[m.topic]
-                    decoded = self._deserialize(reader, m)
-                    frame = self._convert(
-                        m, lambda d, c=cam: msg.detections_from_msg(d, c), decoded
-                    )
-                    if frame is not None:
-                        stats.stamp(frame.stamp)
-                        lanes.put(FrameResult(frame.camera, frame.stamp, frame.detections))
+                    det = self._deserialize(reader, m)
+                    if det is not None:
+                        stamp = self.msg.stamp_from_msg(det.header.stamp)
+                        stats.stamp(stamp)
+                        self.now = max(self.now, stamp)
+                        for fr in lanes.put(FrameResult(plan.detections[m.topic], stamp, det)):
+                            self._frame(fr)
                 elif m.topic == plan.truth:
-                    decoded = self._deserialize(reader, m)
-                    ts = self._convert(m, lambda d: msg.tracks_from_msg(d, TRUTH_TOPIC), decoded)
-                    if ts is not None:
-                        self.truth_rows.extend(
-                            (ts.stamp, t.track_id, *t.position, *t.velocity) for t in ts.tracks
-                        )
-                        stats.truth_rows += len(ts)
-                for fr in lanes.ready():
-                    self._frame(fr)
+                    self._truth(reader, m)
                 bar.update(1, sim_time=stats.last_stamp)
                 t_read = time.perf_counter()
             for fr in lanes.drain():
@@ -813,8 +920,8 @@ class _ReplayRun:
             t0 = time.perf_counter()
             final = self.associator.flush()
             stats.stages["associate"].add(time.perf_counter() - t0)
-            for obs in final:
-                self._observations(obs)
+            for _, obs_msg in final:
+                self._observations(obs_msg)
             if stats.last_stamp is not None:
                 self._diagnostics(stats.last_stamp)
 
@@ -826,15 +933,17 @@ class _ReplayRun:
             self._bad_message(m.topic, str(exc))
             return None
 
-    def _convert(self, m, convert: Callable[[Any], Any], decoded: Any) -> Any:
-        """``convert(decoded)``, or None (skipped and counted) if the message is not convertible."""
+    def _truth(self, reader, m) -> None:
+        decoded = self._deserialize(reader, m)
         if decoded is None:
-            return None
+            return
         try:
-            return convert(decoded)
-        except (UserError, ValueError) as exc:
+            ts = self.msg.tracks_from_msg(decoded, TRUTH_TOPIC)
+        except UserError as exc:
             self._bad_message(m.topic, str(exc))
-            return None
+            return
+        self.truth_rows.extend((ts.stamp, t.track_id, *t.position, *t.velocity) for t in ts.tracks)
+        self.stats.truth_rows += len(ts)
 
     def _bad_message(self, topic: str, reason: str) -> None:
         self.stats.undeserializable += 1
@@ -844,22 +953,26 @@ class _ReplayRun:
     # ------------------------------------------------------------------ stages
 
     def _frame(self, result: FrameResult) -> None:
-        """One camera frame (detected, or dropped) into the associator and the outputs."""
-        stats, out = self.stats, self.outputs
+        """One camera frame's detections message into the associator and the outputs."""
+        stats, out, msg = self.stats, self.outputs, self.msg
         if result.problem == "deserialize":
             self._bad_message(self._image_topic[result.camera], result.message)
             return
         if result.problem is not None:
             counter = stats.size_mismatch if result.problem == "size" else stats.decode_failed
-            if counter[result.camera] == 0:
+            if result.message:
                 stats.warn(
-                    f"{result.message} (camera {result.camera}; such frames are skipped and counted)"
+                    f"{_one_line_text(result.message)} (such frames are skipped and counted)"
                 )
             counter[result.camera] += 1
             return
-        stats.stages["decode"].add(result.decode_s)
+        stats.stages["deserialize"].add(result.deserialize_s)
         stats.stages["detect"].add(result.detect_s)
-        frame = DetectionFrame(result.camera, result.stamp, result.detections)
+        try:
+            frame = msg.detections_from_msg(result.detections, result.camera)
+        except UserError as exc:
+            self._bad_message(self.logic.detections_topic(result.camera), str(exc))
+            return
         stats.frames[frame.camera] += 1
         stats.detections += len(frame)
         t0 = time.perf_counter()
@@ -867,55 +980,50 @@ class _ReplayRun:
             # Static transforms once, at the first data stamp (a stamp of 0 would
             # make `ros2 bag play` wait decades before the data starts).
             self._tf_written = True
-            tfs = self.msg.static_transforms(self.rig, frame.stamp, self.types)
-            out.write("/tf_static", self.msg.tf_message(tfs, self.types), frame.stamp)
+            out.write(
+                "/tf_static",
+                msg.tf_message(self.tracker.static_transforms(frame.stamp), self.types),
+                frame.stamp,
+            )
         out.detections.write(frame)
-        if out.bag is not None:
-            det_msg = self.msg.detections_to_msg(frame, f"{frame.camera}_optical", self.types)
-            out.write(f"/{frame.camera}/detections", det_msg, frame.stamp)
+        out.write(self.logic.detections_topic(frame.camera), result.detections, frame.stamp)
         t1 = time.perf_counter()
         stats.stages["write"].add(t1 - t0)
-        observations = self.associator.push(frame)
+        published = self.associator.on_detections(frame.camera, result.detections)
         stats.stages["associate"].add(time.perf_counter() - t1)
-        for obs in observations:
-            self._observations(obs)
+        for _, obs_msg in published:
+            self._observations(obs_msg)
         if frame.stamp - self._last_diag >= 1.0:
             self._diagnostics(frame.stamp)
 
-    def _observations(self, obs: Observations) -> None:
-        """One frame set's groups through the tracker, target selection and the outputs."""
-        stats, out, msg, types = self.stats, self.outputs, self.msg, self.types
+    def _observations(self, obs_msg: Any) -> None:
+        """One ``/uav/observations`` through the tracker node's logic and into the outputs."""
+        stats, out, msg, logic = self.stats, self.outputs, self.msg, self.logic
+        stamp = msg.stamp_from_msg(obs_msg.header.stamp)
         stats.observations += 1
-        stats.groups += obs.n_groups
         t0 = time.perf_counter()
-        tracks = self.tracker.push(obs)
-        confirmed = tracks.confirmed()
-        # What the associator node does with /uav/tracks: predictions for ghost resolution.
-        self.associator.set_predictions(
-            tracks.stamp,
-            np.array([t.position for t in confirmed]).reshape(-1, 3),
-            np.array([t.velocity for t in confirmed]).reshape(-1, 3),
-        )
-        target = self.selector.select(tracks)
+        published = self.tracker.on_observations(obs_msg)
         t1 = time.perf_counter()
         stats.stages["track"].add(t1 - t0)
-        stats.track_sets += 1
-        stats.track_ids.update(t.track_id for t in confirmed)
-        stats.track_rows += len(confirmed)
-        self.track_rows.extend(
-            (t.stamp, t.track_id, *t.position, *t.velocity, t.sigma) for t in confirmed
-        )
-        out.tracks.write(tracks)
-        if target is not None:
-            stats.poses += 1
-        if out.bag is not None:
-            out.write("/uav/observations", msg.observations_to_msg(obs, types), obs.stamp)
-            out.write("/uav/tracks", msg.tracks_to_msg(tracks, types), tracks.stamp)
-            out.write("/uav/markers", msg.markers_to_msg(tracks, types), tracks.stamp)
-            if target is not None:
-                out.write("/uav/pose", msg.pose_to_msg(target, types), target.stamp)
-                out.write("/uav/pose_cov", msg.pose_cov_to_msg(target, types), target.stamp)
-                out.write("/uav/odom", msg.odometry_to_msg(target, types), target.stamp)
+        out.write(logic.OBSERVATIONS, obs_msg, stamp)
+        for topic, pub in published:
+            out.write(topic, pub, stamp)
+            if topic != logic.TRACKS:
+                continue
+            # Both subscribers of /uav/tracks: the associator and the detectors.
+            self.associator.on_tracks(pub)
+            self.lanes.set_tracks(pub)
+            tracks = msg.tracks_from_msg(pub)
+            confirmed = tracks.confirmed()
+            stats.track_sets += 1
+            stats.track_ids.update(t.track_id for t in confirmed)
+            stats.track_rows += len(confirmed)
+            self.track_rows.extend(
+                (t.stamp, t.track_id, *t.position, *t.velocity, t.sigma) for t in confirmed
+            )
+            out.tracks.write(tracks)
+        stats.groups = self.associator.groups
+        stats.poses = self.tracker.poses
         stats.stages["write"].add(time.perf_counter() - t1)
 
     def _diagnostics(self, stamp: float) -> None:
@@ -923,6 +1031,7 @@ class _ReplayRun:
         if self.outputs.bag is None:
             return
         statuses = _diagnostic_statuses(self.stats, self.rig.names)
+        statuses += self.associator.statuses() + self.tracker.statuses()
         self.outputs.write(
             "/diagnostics", self.msg.diagnostics_to_msg(statuses, stamp, self.types), stamp
         )
@@ -930,14 +1039,6 @@ class _ReplayRun:
 
 def _count_of(info: Any) -> int:
     return int(getattr(info, "count", 0) or 0)
-
-
-def _stage_settings(stage_cls: type, params: Mapping[str, Any], node: str) -> Any:
-    """The stage's parameter dataclass from a node's parameters (the stage may take a mapping)."""
-    params_cls = getattr(stage_cls, "Params", None) or getattr(stage_cls, "params_class", None)
-    if params_cls is not None:
-        return config_mod.from_parameters(params_cls, params, node)
-    return dict(params)
 
 
 def _diagnostic_statuses(stats: ReplayStats, cameras: Sequence[str]) -> list[dict[str, Any]]:

@@ -13,7 +13,7 @@ tracker:
     # Track life.
     confirm_hits: 3                 # M ...
     confirm_window: 5               # ... of N steps to confirm a tentative track
-    max_misses: 30                  # K consecutive misses delete a confirmed track
+    max_misses: 30                  # a confirmed track is deleted at its K-th consecutive miss
     max_coast_time: 1.0             # s without a hit deletes a confirmed track
     max_sigma: 3.0                  # m of position uncertainty deletes a track
     birth_exclusion: 0.5            # m; no new track this close to an existing one

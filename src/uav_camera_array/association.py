@@ -183,6 +183,7 @@ class FrameSetBuilder:
         self._prev: dict[str, DetectionFrame] = {}  # newest frame at or before the last set
         self._used: dict[str, float] = {}  # stamp of the newest frame that joined a set as it is
         self._watermark = -math.inf
+        self._start = math.inf  # first stamp of the stream
         self._emitted = -math.inf
         self.late = 0
         self.emitted = 0
@@ -205,6 +206,7 @@ class FrameSetBuilder:
         self._last_seen[frame.camera] = frame.stamp
         self._buf[frame.camera].append(frame)
         self._watermark = max(self._watermark, frame.stamp)
+        self._start = min(self._start, frame.stamp)
         return self._drain(final=False)
 
     def flush(self) -> list[FrameSet]:
@@ -218,29 +220,31 @@ class FrameSetBuilder:
 
     def _alive(self, camera: str, final: bool) -> bool:
         if final:
-            return bool(self._buf[camera])
+            return bool(self._pending(camera))
         seen = self._last_seen.get(camera)
-        return seen is not None and seen >= self._watermark - self.params.max_latency
+        if seen is None:
+            # Not heard from yet: waited for during the first max_latency of the stream only.
+            return self._watermark <= self._start + self.params.max_latency
+        return seen >= self._watermark - self.params.max_latency
 
     def _reference(self, final: bool) -> str | None:
-        ref = self.params.reference_camera
-        if ref and self._alive(ref, final) and self._pending(ref):
-            return ref
-        for c in self.cameras:
-            if self._alive(c, final) and self._pending(c):
-                return c
+        """The camera whose next pending frame anchors the next set (None: wait)."""
         if final:
-            # Only stale cameras have frames left: take the earliest of them.
-            pending = [
-                (self._pending(c)[0].stamp, i, c)
-                for i, c in enumerate(self.cameras)
-                if self._pending(c)
-            ]
-            return min(pending)[2] if pending else None
-        return None
+            for c in [self.params.reference_camera, *self.cameras]:
+                if c and self._pending(c):
+                    return c
+            return None
+        ref = self.params.reference_camera
+        if not (ref and self._alive(ref, final)):
+            ref = next((c for c in self.cameras if self._alive(c, final)), None)
+        # A live reference without a pending frame is waited for (bounded: it stops
+        # being live after max_latency of silence).
+        return ref if ref is not None and self._pending(ref) else None
 
     def _pending(self, camera: str) -> list[DetectionFrame]:
-        return [f for f in self._buf[camera] if f.stamp > self._emitted]
+        """Frames that may still anchor a set: newer than the last set, not yet used."""
+        after = max(self._emitted, self._used.get(camera, -math.inf))
+        return [f for f in self._buf[camera] if f.stamp > after]
 
     def _drain(self, final: bool) -> list[FrameSet]:
         out: list[FrameSet] = []
@@ -266,10 +270,9 @@ class FrameSetBuilder:
         for c in self.cameras:
             if c == ref:
                 continue
-            last = self._last_seen.get(c)
-            if last is None or last < self._watermark - p.max_latency:
+            if not self._alive(c, final=False):
                 continue  # silent camera: do not wait for it
-            if last < wait_past:
+            if self._last_seen.get(c, -math.inf) < wait_past:
                 return False
         return True
 

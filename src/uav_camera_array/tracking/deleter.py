@@ -41,7 +41,7 @@ class MissDeleter:
         if track.hits >= 2 and speed > self.max_speed + 3.0 * sigma_v:
             return f"speed {speed:.1f} m/s above the limit"
         if track.confirmed:
-            if track.misses > self.max_misses:
+            if track.misses >= self.max_misses:
                 return f"{track.misses} consecutive misses"
             if track.stamp - track.last_hit > self.max_coast_time:
                 return f"coasted {track.stamp - track.last_hit:.2f} s"

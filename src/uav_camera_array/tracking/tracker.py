@@ -56,7 +56,7 @@ class TrackingParams:
     confirm_hits: int = param(3, "M: hits needed to confirm a tentative track", min=1)
     confirm_window: int = param(5, "N: steps within which the M hits must come", min=1)
     max_misses: int = param(
-        30, "K: consecutive misses after which a confirmed track is deleted", min=0
+        30, "K: a confirmed track is deleted at its K-th consecutive miss", min=1
     )
     max_coast_time: float = param(
         1.0, "longest time (s) a confirmed track coasts without a hit", min=0.0

@@ -1,0 +1,329 @@
+"""Frame sets by stamp and multi-view association of detections."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_camera_array.association import (
+    AssociationError,
+    AssociationParams,
+    Associator,
+    AssociatorStage,
+    FrameSet,
+    FrameSetBuilder,
+    FrameSetParams,
+    epipolar_cost_sphere,
+    interpolate_frames,
+)
+from uav_camera_array.calibration.io import Rig
+from uav_camera_array.epipolar import epipolar_error
+from uav_camera_array.sim.detection_level import (
+    DetectorModel,
+    LinearTrajectory,
+    crossing_circles,
+    ring_rig,
+    simulate_detections,
+)
+from uav_camera_array.types import DetectionFrame, Detections
+
+SIGMA_PX = 0.5
+
+
+def _frame(camera: str, stamp: float, uv=((100.0, 100.0),)) -> DetectionFrame:
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    return DetectionFrame(camera, stamp, Detections(uv, np.ones(len(uv)), np.ones(len(uv))))
+
+
+def _triggered_sets(sim) -> list[tuple[FrameSet, dict]]:
+    """Frame sets of a simulation whose cameras are triggered together, with labels."""
+    by: dict[float, dict] = {}
+    labels: dict[float, dict] = {}
+    for f, lab in zip(sim.frames, sim.labels):
+        by.setdefault(f.stamp, {})[f.camera] = f
+        labels.setdefault(f.stamp, {})[f.camera] = lab
+    return [(FrameSet(t, by[t]), labels[t]) for t in sorted(by)]
+
+
+def _group_labels(obs, names, labels) -> list[np.ndarray]:
+    """The truth label of every detection in each group of ``obs``."""
+    out = []
+    for g in np.unique(obs.group):
+        m = obs.group == g
+        labs = []
+        for cam, uv in zip(obs.camera[m], obs.uv[m]):
+            frame_labels = labels[names[cam]]
+            frame_uv = frame_uv_of[(names[cam], obs.stamp)]
+            k = int(np.argmin(np.linalg.norm(frame_uv - uv, axis=1)))
+            labs.append(frame_labels[k])
+        out.append(np.array(labs))
+    return out
+
+
+frame_uv_of: dict = {}
+
+
+# --------------------------------------------------------------------------- epipolar cost
+
+
+def test_sphere_cost_agrees_with_the_epipolar_module_for_pinhole_cameras():
+    cams = ring_rig(2, hfov_deg=40.0)
+    rng = np.random.default_rng(0)
+    X = rng.normal([0, 0, 25], 3.0, (20, 3))
+    uva = cams[0].project(X) + rng.normal(0, 2.0, (20, 2))
+    uvb = cams[1].project(X) + rng.normal(0, 2.0, (20, 2))
+    ref = epipolar_error(cams[0], uva, cams[1], uvb)
+    ra = cams[0].bearings(uva) @ cams[0].pose.rotation.T
+    rb = cams[1].bearings(uvb) @ cams[1].pose.rotation.T
+    got = epipolar_cost_sphere(
+        cams[0].center, ra, cams[0].focal_px, cams[1].center, rb, cams[1].focal_px
+    )
+    # The sphere distance is the image-plane one shrunk by up to cos^2 of the
+    # off-axis angle (20 deg at most here): never larger, at most 12 % smaller.
+    assert np.all(got <= ref * 1.0001 + 1e-9)
+    assert np.all(got >= ref * np.cos(np.radians(20.0)) ** 2 - 1e-9)
+
+
+def test_sphere_cost_equals_the_epipolar_module_for_fisheye_cameras():
+    cams = ring_rig(2, model="equidistant", hfov_deg=150.0, width=1280, height_px=1280)
+    rng = np.random.default_rng(1)
+    X = rng.normal([0, 0, 25], 5.0, (15, 3))
+    uva = cams[0].project(X) + rng.normal(0, 1.0, (15, 2))
+    uvb = cams[1].project(X) + rng.normal(0, 1.0, (15, 2))
+    ra = cams[0].bearings(uva) @ cams[0].pose.rotation.T
+    rb = cams[1].bearings(uvb) @ cams[1].pose.rotation.T
+    got = epipolar_cost_sphere(
+        cams[0].center, ra, cams[0].focal_px, cams[1].center, rb, cams[1].focal_px
+    )
+    np.testing.assert_allclose(
+        got, epipolar_error(cams[0], uva, cams[1], uvb), rtol=1e-9, atol=1e-9
+    )
+
+
+# --------------------------------------------------------------------------- frame sets
+
+
+def test_frames_are_paired_by_stamp_not_by_index():
+    # cam0 at 30 fps, cam1 at 25 fps: by index they drift apart, by stamp they pair.
+    b = FrameSetBuilder(["cam0", "cam1"], FrameSetParams(mode="nearest", tolerance=0.01))
+    frames = [_frame("cam0", k / 30.0) for k in range(31)] + [
+        _frame("cam1", 0.003 + k / 25.0) for k in range(26)
+    ]
+    sets = []
+    for f in sorted(frames, key=lambda f: f.stamp):
+        sets += b.push(f)
+    sets += b.flush()
+    assert len(sets) == 31  # one per reference (cam0) exposure
+    paired = [fs for fs in sets if "cam1" in fs.frames]
+    assert all(abs(fs.frames["cam1"].stamp - fs.stamp) <= 0.01 for fs in paired)
+    # 25 fps against 30 fps: a cam1 frame is within 10 ms of a cam0 frame 5 times a second or so.
+    used = [fs.frames["cam1"].stamp for fs in paired]
+    assert len(used) == len(set(used))  # each frame joins one set
+
+
+def test_interpolation_moves_detections_to_the_reference_exposure():
+    a = _frame("cam1", 1.0, [(100.0, 200.0), (500.0, 500.0)])
+    b = _frame("cam1", 1.04, [(110.0, 204.0), (900.0, 100.0)])
+    got = interpolate_frames(a, b, 1.01, gate_px=25.0)
+    assert got.stamp == 1.01
+    # The pair within the gate is a tracklet, moved a quarter of the way.
+    assert np.min(np.linalg.norm(got.uv - [102.5, 201.0], axis=1)) < 1e-9
+    # Unpaired detections come from the frame closer in time.
+    assert np.min(np.linalg.norm(got.uv - [500.0, 500.0], axis=1)) < 1e-9
+    assert len(got) == 2
+
+
+def test_a_silent_camera_does_not_stall_the_output():
+    p = FrameSetParams(mode="nearest", tolerance=0.005, max_latency=0.1)
+    b = FrameSetBuilder(["cam0", "cam1"], p)
+    out = []
+    for k in range(60):
+        t = k / 30.0
+        out += b.push(_frame("cam0", t))
+        if t < 0.5:
+            out += b.push(_frame("cam1", t + 0.001))
+    # Every reference frame older than max_latency is out, cam1 or not.
+    assert len(out) >= 60 - int(np.ceil(0.1 * 30)) - 1
+    late = [fs for fs in out if fs.stamp > 0.6]
+    assert late and all("cam1" not in fs.frames for fs in late)
+
+
+def test_a_set_waits_for_a_live_camera_at_most_max_latency():
+    b = FrameSetBuilder(
+        ["cam0", "cam1"], FrameSetParams(mode="nearest", tolerance=0.005, max_latency=0.1)
+    )
+    b.push(_frame("cam1", 0.45))
+    assert b.push(_frame("cam0", 0.5)) == []  # cam1 is live and may still send 0.5
+    # 0.1 s later the set goes without it; cam1 is now silent, so 0.61 does not wait either.
+    assert [fs.stamp for fs in b.push(_frame("cam0", 0.61))] == [0.5, 0.61]
+
+
+def test_the_reference_camera_is_replaced_when_it_goes_silent():
+    b = FrameSetBuilder(
+        ["cam0", "cam1"], FrameSetParams(mode="nearest", tolerance=0.005, max_latency=0.1)
+    )
+    out = []
+    for k in range(90):
+        t = k / 30.0
+        if t < 1.0:
+            out += b.push(_frame("cam0", t))
+        out += b.push(_frame("cam1", t + 0.002))
+    out += b.flush()
+    stamps = [fs.stamp for fs in out]
+    assert stamps == sorted(stamps)
+    assert max(stamps) > 2.9  # cam1's exposures carry on after cam0 stopped
+    assert any(set(fs.frames) == {"cam1"} and fs.stamp > 1.2 for fs in out)
+
+
+def test_frames_of_unknown_cameras_are_refused():
+    b = FrameSetBuilder(["cam0"])
+    with pytest.raises(AssociationError, match="unknown camera 'cam7'"):
+        b.push(_frame("cam7", 0.0))
+
+
+def test_a_frame_behind_what_was_emitted_is_counted_late():
+    b = FrameSetBuilder(["cam0", "cam1"], FrameSetParams(mode="nearest", max_latency=0.05))
+    for k in range(10):
+        b.push(_frame("cam0", k * 0.1))
+    b.push(_frame("cam1", 0.0))
+    assert b.late == 1
+
+
+# --------------------------------------------------------------------------- association
+
+
+@pytest.fixture(scope="module")
+def cluttered():
+    """4 cameras, 5 crossing UAVs, 5 % misses, 20 false detections per camera and frame."""
+    cams = ring_rig(4)
+    sim = simulate_detections(
+        cams, crossing_circles(5), 2.0, DetectorModel(SIGMA_PX, 0.05, 20.0), seed=11
+    )
+    for f in sim.frames:
+        frame_uv_of[(f.camera, f.stamp)] = f.uv
+    return cams, sim
+
+
+def test_groups_in_heavy_clutter_hold_one_uav_each_and_find_nearly_all(cluttered):
+    cams, sim = cluttered
+    names = [c.name for c in cams]
+    assoc = Associator(cams, AssociationParams())
+    pure = total = found = 0
+    visible = 0
+    for fs, labels in _triggered_sets(sim):
+        obs = assoc.associate(fs)
+        for labs in _group_labels(obs, names, labels):
+            total += 1
+            pure += int(np.all(labs == labs[0]) and labs[0] > 0)
+        found += len(
+            {
+                int(np.bincount(np.maximum(lab, 0)).argmax())
+                for lab in _group_labels(obs, names, labels)
+            }
+        )
+        seen = np.concatenate([lab[lab > 0] for lab in labels.values()])
+        visible += int(sum(np.sum(seen == u) >= 3 for u in range(1, 6)))
+    # A mixed group needs a UAV missed in one view while another's image lies within
+    # the 3 px gate there (near the crossings): rare, but not impossible.
+    assert pure >= 0.99 * total
+    assert found >= 0.97 * visible  # nearly every UAV seen by 3 cameras is grouped
+
+
+def test_a_detection_belongs_to_at_most_one_group(cluttered):
+    cams, sim = cluttered
+    assoc = Associator(cams, AssociationParams())
+    for fs, _ in _triggered_sets(sim)[:20]:
+        obs = assoc.associate(fs)
+        keys = [(int(c), float(u), float(v)) for c, (u, v) in zip(obs.camera, obs.uv)]
+        assert len(keys) == len(set(keys))
+
+
+def test_the_third_view_resolves_a_two_camera_ghost():
+    # Two UAVs placed so that, in cameras 0 and 1, each lies on the other's epipolar
+    # plane: the pair alone admits the crossed (ghost) matching as well.
+    cams = ring_rig(3, radius=40.0)
+    c0, c1 = cams[0].center, cams[1].center
+    A = np.array([0.0, 0.0, 25.0])
+    n = np.cross(c1 - c0, A - c0)
+    along = np.cross(n, c1 - c0)
+    B = A + 4.0 * along / np.linalg.norm(along)  # in the same epipolar plane of cams 0, 1
+    X = np.stack([A, B])
+    frames = {
+        c.name: DetectionFrame(c.name, 0.0, Detections(c.project(X), np.ones(2), np.ones(2)))
+        for c in cams
+    }
+    obs = Associator(cams).associate(FrameSet(0.0, frames))
+    assert obs.n_groups == 2
+    for g in range(2):
+        m = obs.group == g
+        pts = [
+            np.argmin(np.linalg.norm(cams[c].project(X) - uv, axis=1))
+            for c, uv in zip(obs.camera[m], obs.uv[m])
+        ]
+        assert len(set(pts)) == 1 and m.sum() == 3
+
+
+def test_with_two_cameras_the_tracks_predictions_pick_the_real_pairing():
+    cams = ring_rig(2, radius=40.0)
+    c0, c1 = cams[0].center, cams[1].center
+    A = np.array([0.0, 0.0, 25.0])
+    n = np.cross(c1 - c0, A - c0)
+    along = np.cross(n, c1 - c0)
+    B = A + 4.0 * along / np.linalg.norm(along)
+    X = np.stack([A, B])
+    frames = {
+        c.name: DetectionFrame(c.name, 0.0, Detections(c.project(X), np.ones(2), np.ones(2)))
+        for c in cams
+    }
+    obs = Associator(cams).associate(FrameSet(0.0, frames), predictions=X + 0.05)
+    assert obs.n_groups == 2
+    for g in range(2):
+        m = obs.group == g
+        pts = [
+            np.argmin(np.linalg.norm(cams[c].project(X) - uv, axis=1))
+            for c, uv in zip(obs.camera[m], obs.uv[m])
+        ]
+        assert len(set(pts)) == 1
+
+
+def test_two_uavs_merged_into_one_blob_in_one_camera_both_keep_a_group():
+    cams = ring_rig(4)
+    X = np.array([[0.0, 0.0, 25.0], [0.0, 0.0, 28.0]])
+    frames = {}
+    for c in cams:
+        uv = c.project(X)
+        if c.name == "cam0":
+            uv = uv.mean(axis=0, keepdims=True)  # one merged detection
+        frames[c.name] = DetectionFrame(
+            c.name, 0.0, Detections(uv, np.ones(len(uv)), np.ones(len(uv)))
+        )
+    cam0_uv = frames["cam0"].uv
+    # cam0's blob is off both true projections by ~half their separation; give it a chance.
+    params = AssociationParams(
+        reprojection_gate_px=float(np.linalg.norm(cams[0].project(X)[0] - cam0_uv[0])) + 1.0
+    )
+    obs = Associator(cams, params).associate(FrameSet(0.0, frames))
+    assert obs.n_groups == 2
+    assert np.sum(obs.camera == 0) <= 1  # the blob serves one of them
+
+
+def test_the_stage_streams_observations_with_rig_camera_indices():
+    cams = ring_rig(3)
+    traj = [LinearTrajectory((0.0, 0.0, 25.0), (5.0, 0.0, 0.0))]
+    sim = simulate_detections(cams, traj, 1.0, DetectorModel(0.3, 0.0, 0.0), seed=2)
+    stage = AssociatorStage(Rig(cams), {"framesets": {"mode": "nearest"}})
+    out = []
+    for f in sim.frames:
+        out += stage.push(f)
+    out += stage.flush()
+    assert len(out) == 30
+    assert all(o.n_groups == 1 and sorted(o.camera.tolist()) == [0, 1, 2] for o in out)
+
+
+def test_stage_parameters_are_validated():
+    from uav_camera_array.config import ConfigError
+
+    with pytest.raises(ConfigError, match="epipolar_gate_px"):
+        AssociatorStage(Rig(ring_rig(2)), {"epipolar_gate_px": -1.0})
+    with pytest.raises(AssociationError, match="reference_camera"):
+        AssociatorStage(Rig(ring_rig(2)), {"framesets": {"reference_camera": "camX"}})

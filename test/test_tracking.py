@@ -1,0 +1,207 @@
+"""The 3D tracker: each component alone, then the loop, then the stage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uav_camera_array.calibration.io import Rig
+from uav_camera_array.sim.detection_level import ring_rig
+from uav_camera_array.tracking import (
+    ConstantVelocityPredictor,
+    GNNAssociator,
+    KalmanUpdater,
+    MotionValidator,
+    Tracker,
+    TrackerStage,
+    TrackingError,
+    TrackingParams,
+)
+from uav_camera_array.types import Observations
+
+SIGMA = 0.02  # m per axis, measurement noise of the synthetic points below
+
+
+def _cov(n: int, sigma: float = SIGMA) -> np.ndarray:
+    return np.tile(np.eye(3) * sigma**2, (n, 1, 1))
+
+
+def _run(tracker: Tracker, stamps, points_per_step):
+    out = []
+    for t, pts in zip(stamps, points_per_step):
+        pts = np.asarray(pts, float).reshape(-1, 3)
+        out.append(tracker.step(float(t), pts, _cov(len(pts))))
+    return out
+
+
+# --------------------------------------------------------------------------- components
+
+
+def test_predictor_moves_state_at_constant_velocity():
+    pred = ConstantVelocityPredictor(max_acceleration=10.0)
+    x = np.array([[1.0, 2.0, 3.0, 4.0, -5.0, 0.5]])
+    xp, _ = pred.predict(x, np.zeros((1, 6, 6)), np.array([0.5]))
+    np.testing.assert_allclose(xp[0], [3.0, -0.5, 3.25, 4.0, -5.0, 0.5])
+
+
+def test_process_noise_is_white_acceleration_with_sigma_half_the_maximum():
+    pred = ConstantVelocityPredictor(max_acceleration=10.0)
+    dt = 0.1
+    _, P = pred.predict(np.zeros((1, 6)), np.zeros((1, 6, 6)), np.array([dt]))
+    q = 5.0**2
+    assert P[0, 0, 0] == pytest.approx(q * dt**4 / 4)
+    assert P[0, 0, 3] == pytest.approx(q * dt**3 / 2)
+    assert P[0, 3, 3] == pytest.approx(q * dt**2)
+
+
+def test_update_matches_the_scalar_kalman_gain_per_axis():
+    upd = KalmanUpdater()
+    P = np.diag([4.0, 4.0, 4.0, 1.0, 1.0, 1.0])[None]
+    R = np.eye(3)[None] * 1.0
+    x, Pn = upd.update(np.zeros((1, 6)), P, np.array([[1.0, 2.0, 3.0]]), R)
+    # K = 4 / (4 + 1) on each position axis, velocity uncorrelated so untouched.
+    np.testing.assert_allclose(x[0], [0.8, 1.6, 2.4, 0, 0, 0])
+    np.testing.assert_allclose(np.diag(Pn[0]), [0.8, 0.8, 0.8, 1.0, 1.0, 1.0])
+
+
+def test_gate_leaves_far_points_unassigned():
+    assoc = GNNAssociator("euclidean", gate=1.0)
+    x = np.zeros((1, 6))
+    ti, pi, _ = assoc.associate(x, np.zeros((1, 6, 6)), np.array([[3.0, 0, 0]]), _cov(1))
+    assert ti.size == 0 and pi.size == 0
+
+
+def test_hungarian_finds_the_global_assignment_not_the_greedy_one():
+    # Greedy would give track 0 the point at 0.9 and leave track 1 outside its gate.
+    assoc = GNNAssociator("euclidean", gate=1.5)
+    x = np.zeros((2, 6))
+    x[1, 0] = 2.0
+    z = np.array([[0.9, 0, 0], [-0.5, 0, 0]])
+    ti, pi, _ = assoc.associate(x, np.zeros((2, 6, 6)), z, _cov(2))
+    assert dict(zip(ti.tolist(), pi.tolist())) == {0: 1, 1: 0}
+
+
+def test_confirmed_tracks_choose_before_tentative_ones():
+    assoc = GNNAssociator("euclidean", gate=1.0)
+    x = np.zeros((2, 6))
+    x[1, 0] = 0.05  # the tentative track is even closer to the only point
+    ti, pi, _ = assoc.associate(
+        x, np.zeros((2, 6, 6)), np.array([[0.1, 0, 0]]), _cov(1), np.array([0, 1])
+    )
+    assert ti.tolist() == [0]
+
+
+def test_motion_validator_accepts_a_straight_flight_and_rejects_jumps():
+    v = MotionValidator(max_speed=30.0, max_acceleration=10.0, max_turn_deg=60.0)
+    t = np.arange(5) / 30.0
+    straight = np.column_stack([10.0 * t, np.zeros(5), np.full(5, 20.0)])
+    sigma = np.full(5, SIGMA)
+    assert v.reason(t, straight, sigma) is None
+    too_fast = straight * 10.0
+    assert "speed" in v.reason(t, too_fast, sigma)
+    zigzag = straight.copy()
+    zigzag[1::2, 1] += 1.0  # 1 m side steps at 30 Hz: thousands of m/s^2
+    assert v.reason(t, zigzag, sigma) is not None
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+def test_one_uav_is_confirmed_after_m_hits_and_tracked_below_the_measurement_noise():
+    rng = np.random.default_rng(3)
+    p = TrackingParams(confirm_hits=3, confirm_window=5)
+    tr = Tracker(p)
+    t = np.arange(200) / 30.0
+    truth = np.column_stack([8.0 * t, 2.0 * t, 20.0 + 0.1 * t])
+    out = _run(tr, t, truth + rng.normal(0, SIGMA, truth.shape))
+    assert len(out[1].tracks) == 0 and len(out[2].tracks) == 1  # third hit confirms
+    est = np.array([ts.tracks[0].position for ts in out[50:]])
+    rmse = np.sqrt(np.mean(np.sum((est - truth[50:]) ** 2, axis=1)))
+    assert rmse < np.sqrt(3) * SIGMA
+    vel = out[-1].tracks[0].velocity
+    sig_v = np.sqrt(np.diag(out[-1].tracks[0].covariance)[3:])
+    assert np.all(np.abs(vel - [8.0, 2.0, 0.1]) < 4 * sig_v + 0.05)
+    assert {ts.tracks[0].track_id for ts in out[2:]} == {out[2].tracks[0].track_id}
+
+
+def test_identity_survives_a_short_gap_and_the_track_dies_after_k_misses():
+    p = TrackingParams(max_misses=10, max_coast_time=10.0)
+    tr = Tracker(p)
+    t = np.arange(100) / 30.0
+    truth = np.column_stack([5.0 * t, np.zeros_like(t), np.full_like(t, 20.0)])
+    steps = [truth[k] if not (30 <= k < 36) else [] for k in range(60)] + [[] for _ in range(40)]
+    out = _run(tr, t, steps)
+    ids = {trk.track_id for ts in out[:60] for trk in ts.tracks}
+    assert len(ids) == 1
+    assert all(len(ts.tracks) == 1 for ts in out[2:69])  # coasts through 9 misses
+    assert all(len(ts.tracks) == 0 for ts in out[69:])  # and dies at the 10th
+
+
+def test_two_crossing_uavs_keep_their_identities():
+    rng = np.random.default_rng(4)
+    tr = Tracker(TrackingParams())
+    t = np.arange(300) / 30.0
+    # Perpendicular straight paths crossing at t = 5 s with 3 m vertical separation.
+    a = np.column_stack([10.0 * (t - 5), np.zeros_like(t), np.full_like(t, 20.0)])
+    b = np.column_stack([np.zeros_like(t), 10.0 * (t - 5), np.full_like(t, 23.0)])
+    pts = [np.stack([a[k], b[k]]) + rng.normal(0, SIGMA, (2, 3)) for k in range(t.size)]
+    out = _run(tr, t, pts)
+    first = {round(trk.position[2]): trk.track_id for trk in out[10].tracks}
+    last = {round(trk.position[2]): trk.track_id for trk in out[-1].tracks}
+    assert first == last and len(first) == 2
+
+
+def test_clutter_points_do_not_become_confirmed_tracks():
+    rng = np.random.default_rng(5)
+    tr = Tracker(TrackingParams())
+    t = np.arange(300) / 30.0
+    out = _run(tr, t, [rng.uniform(-50, 50, (5, 3)) for _ in t])
+    assert sum(len(ts.tracks) for ts in out) == 0
+
+
+def test_a_target_faster_than_the_speed_limit_is_never_confirmed():
+    tr = Tracker(TrackingParams(max_speed=20.0))
+    t = np.arange(60) / 30.0
+    fast = np.column_stack([80.0 * t, np.zeros_like(t), np.full_like(t, 20.0)])
+    out = _run(tr, t, fast)
+    assert sum(len(ts.tracks) for ts in out) == 0
+
+
+def test_time_going_back_is_an_error():
+    tr = Tracker()
+    tr.step(1.0, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    with pytest.raises(TrackingError, match="goes back"):
+        tr.step(0.5, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+
+
+def test_m_greater_than_n_is_refused():
+    with pytest.raises(TrackingError, match="confirm_hits"):
+        Tracker(TrackingParams(confirm_hits=6, confirm_window=5))
+
+
+# --------------------------------------------------------------------------- stage
+
+
+def test_stage_triangulates_groups_and_tracks_them():
+    cams = ring_rig(3)
+    stage = TrackerStage(Rig(cams), {"triangulation": {"sigma_px": 0.3}})
+    rng = np.random.default_rng(6)
+    for k in range(10):
+        X = np.array([[1.0 + 0.3 * k, 2.0, 25.0], [-5.0, 4.0, 30.0]])
+        uv = np.concatenate([c.project(X) for c in cams]) + rng.normal(0, 0.3, (6, 2))
+        obs = Observations(k / 30.0, np.tile([0, 1], 3), np.repeat([0, 1, 2], 2), uv)
+        tracks = stage.push(obs)
+    assert len(tracks.tracks) == 2
+    assert stage.last_triangulation.valid.all()
+    assert stage.mean_rms < 3 * 0.3
+    got = sorted(tuple(np.round(t.position)) for t in tracks.tracks)
+    assert got == [(-5.0, 4.0, 30.0), (4.0, 2.0, 25.0)]
+
+
+def test_stage_reads_its_parameters_from_a_mapping_and_rejects_unknown_ones():
+    from uav_camera_array.config import ConfigError
+
+    stage = TrackerStage(Rig(ring_rig(2)), {"max_speed": 12.0, "selection": {"policy": "longest"}})
+    assert stage.params.max_speed == 12.0
+    with pytest.raises(ConfigError, match="max_sped"):
+        TrackerStage(Rig(ring_rig(2)), {"max_sped": 12.0})

@@ -191,7 +191,7 @@ def triangulate(
             candidates = (status == OK) & (counts >= 3)
             if not candidates.any():
                 break
-            drop = prob.worst_outlier(candidates, inlier, thr)
+            drop = prob.worst_outlier(candidates, inlier, X, thr)
             if drop.size == 0:
                 break
             inlier[drop] = False
@@ -293,18 +293,21 @@ def _quadratic(x: np.ndarray, H: np.ndarray) -> np.ndarray:
 
 
 def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched ``H x = b`` for (K, 3, 3) matrices; NaN rows where H is unusable."""
-    good = np.all(np.isfinite(H), axis=(1, 2)) & np.all(np.isfinite(b), axis=1)
-    Hs = np.where(good[:, None, None], H, np.eye(3))
-    bs = np.where(good[:, None], b, 0.0)
+    """Batched ``H x = b`` for (K, 3, 3) matrices with ``np.linalg.solve``.
+
+    Non-finite systems give NaN rows. An exactly singular matrix makes LAPACK
+    reject the whole batch; then the pseudo-inverse solves every system instead
+    (the singular ones get the minimum-norm solution, which callers detect by its
+    covariance or parallax).
+    """
     try:
-        x = np.linalg.solve(Hs, bs[..., None])[..., 0]
+        return np.linalg.solve(H, b[..., None])[..., 0]
     except np.linalg.LinAlgError:
-        # An exactly singular matrix somewhere in the batch; the pseudo-inverse
-        # gives every other point its ordinary solution.
-        x = (np.linalg.pinv(Hs) @ bs[..., None])[..., 0]
-    x[~good] = np.nan
-    return x
+        good = np.all(np.isfinite(H), axis=(1, 2)) & np.all(np.isfinite(b), axis=1)
+        Hs = np.where(good[:, None, None], H, np.eye(3))
+        x = (np.linalg.pinv(Hs) @ np.where(good[:, None], b, 0.0)[..., None])[..., 0]
+        x[~good] = np.nan
+        return x
 
 
 def _inverse_3x3(H: np.ndarray) -> np.ndarray:
@@ -398,10 +401,13 @@ class _Problem:
         # Sightings in camera order: every subset taken from it in order keeps each
         # camera's rows contiguous, so the camera models see slices, not gathers.
         self.by_camera = np.argsort(self.camera, kind="stable")
-        # Residuals and Jacobians at the current solution, where ``fresh``.
+        # Residuals at the current solution, where ``fresh``.
         self.res = np.full((M, 2), np.nan)
-        self.jac = np.full((M, 2, 3), np.nan)
         self.fresh = np.zeros(M, dtype=bool)
+        # Per-point J^T J over the inlier views at the current solution, where
+        # ``h_fresh``: the last LM iteration's, reused for the covariance.
+        self.H = np.full((P, 3, 3), np.nan)
+        self.h_fresh = np.zeros(P, dtype=bool)
 
     def select(self, mask: np.ndarray) -> np.ndarray:
         """Indices of the sightings in ``mask`` (M,), in camera order."""
@@ -528,27 +534,21 @@ class _Problem:
         pos = np.full(self.n_points, -1)
         pos[pts] = np.arange(K)
         self.fresh[todo[self.point]] = False
+        self.h_fresh[todo] = False
         obs = self.select(todo[self.point] & inlier)
         local = pos[self.point[obs]]
 
         X0 = self.dlt(pts, obs, local)
         start = np.all(np.isfinite(X0), axis=1)
-        Xs, converged, behind = self._levenberg_marquardt(obs, local, X0, start, params)
+        Xs, converged, behind, H, h_fresh = self._levenberg_marquardt(obs, local, X0, start, params)
+        self.H[pts] = H
+        self.h_fresh[pts] = h_fresh & converged
 
         status[pts[~start]] = PARALLEL
         status[pts[behind]] = BEHIND
         status[pts[start & ~behind & ~converged]] = DIVERGED
         X[pts] = np.where(converged[:, None], Xs, np.nan)
         return X, status
-
-    def _behind(self, obs: np.ndarray, local: np.ndarray, X: np.ndarray, K: int) -> np.ndarray:
-        """(K,) whether a point lies behind a pinhole camera or against an observed ray."""
-        with np.errstate(invalid="ignore"):
-            v = X[local] - self.centre[obs]
-            along = np.einsum("ij,ij->i", v, self.ray[obs]) > 0
-            depth = np.einsum("ij,ij->i", v, self.R[self.camera[obs], :, 2]) > 0
-            bad = ~along | (self.pinhole[obs] & ~depth)
-        return np.bincount(local[bad], minlength=K) > 0
 
     def _levenberg_marquardt(
         self,
@@ -557,11 +557,13 @@ class _Problem:
         X0: np.ndarray,
         start: np.ndarray,
         params: TriangulationParams,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Batched LM on the reprojection error (fisheye paper eq. 3) from ``X0``.
 
         Only points with ``start`` are solved. Returns the refined points, whether
-        each converged and whether it started behind a pinhole camera. Converged: its next step would move its projections by less
+        each converged, whether it started behind a pinhole camera, and each
+        point's last ``J^T J`` (K, 3, 3) with whether that is at the returned point
+        (it is for points that stopped on the step test). Converged: its next step would move its projections by less
         than ``step_tolerance_px`` (measured as ``sqrt(dX^T J^T J dX)``, which
         divided by sigma_px is the step in units of the point's own standard
         deviation), with the damping too small to be what keeps the step short.
@@ -571,6 +573,8 @@ class _Problem:
         converged = np.zeros(K, dtype=bool)
         loose = np.zeros(K, dtype=bool)
         lam = np.full(K, params.initial_damping)
+        H_out = np.full((K, 3, 3), np.nan)
+        h_fresh = np.zeros(K, dtype=bool)
         keep = start[local]
         obs, local = obs[keep], local[keep]
         r, J = self.project(obs, X[local])
@@ -593,12 +597,14 @@ class _Problem:
             stuck = ~np.isfinite(step) | (la >= _LAMBDA_MAX)
             loose[active] = (step <= _LOOSE_STEP_PX) & (la <= 1.0)
             converged[active[done]] = True
+            H_out[active] = H
+            h_fresh[active[done]] = True
             leave = done | stuck
             if leave.any():
                 gone = np.zeros(K, dtype=bool)
                 gone[active[leave]] = True
                 out = gone[local]
-                self._store(obs[out], r[out], J[out])
+                self._store(obs[out], r[out])
                 obs, local, r, J = obs[~out], local[~out], r[~out], J[~out]
                 active, step_x = active[~leave], step_x[~leave]
                 if active.size == 0:
@@ -620,20 +626,19 @@ class _Problem:
                 np.maximum(lam[active] * 0.1, _LAMBDA_MIN),
                 np.minimum(lam[active] * 10.0, _LAMBDA_MAX),
             )
-        self._store(obs, r, J)
+        self._store(obs, r)
         converged |= loose & start & ~behind
         converged &= np.all(np.isfinite(X), axis=1)
-        return X, converged, behind
+        return X, converged, behind, H_out, h_fresh
 
-    def _store(self, obs: np.ndarray, r: np.ndarray, J: np.ndarray) -> None:
+    def _store(self, obs: np.ndarray, r: np.ndarray) -> None:
         self.res[obs] = r
-        self.jac[obs] = J
         self.fresh[obs] = True
 
     # ----------------------------------------------------------------- robustness
 
     def worst_outlier(
-        self, candidates: np.ndarray, inlier: np.ndarray, thr_px: float
+        self, candidates: np.ndarray, inlier: np.ndarray, X: np.ndarray, thr_px: float
     ) -> np.ndarray:
         """Sightings to drop: per candidate point, the view with the largest leave-one-out
         residual if that exceeds ``thr_px``.
@@ -643,7 +648,7 @@ class _Problem:
         without it, so a false view cannot hide by dragging the point towards it.
         Its squared Mahalanobis norm ``r_i^T (I - J_i H^-1 J_i^T)^-1 r_i`` is
         sigma_px^2 times a chi-square with 2 degrees of freedom for a good view.
-        Uses the residuals and Jacobians the last solve left at the solution.
+        Screens with the residuals the last solve left at the solution.
         """
         obs = np.flatnonzero(candidates[self.point] & inlier & self.fresh)
         # For a linear model the statistic of view i is exactly the drop in the
@@ -653,8 +658,9 @@ class _Problem:
         obs = obs[total[self.point[obs]] > thr_px * thr_px]
         if obs.size == 0:
             return obs
+        obs = obs[np.argsort(self.camera[obs], kind="stable")]
         pt = self.point[obs]
-        r, J = self.res[obs], self.jac[obs]
+        r, J = self.project(obs, X[pt])
         H, _ = _normal_equations(pt, J, None, self.n_points)
         Hinv = _inverse_3x3(H)[pt]
         JH = J @ Hinv
@@ -680,20 +686,33 @@ class _Problem:
     def finish(self, X: np.ndarray, status: np.ndarray, inlier: np.ndarray) -> Triangulation:
         """Final checks (cheirality, a usable normal matrix) and the result arrays."""
         P = self.n_points
-        valid_obs = np.all(np.isfinite(X[self.point]), axis=1)
+        finite = np.all(np.isfinite(X), axis=1)
+        valid_obs = finite[self.point]
         # Rejected sightings (and any left stale) still get a residual at the solution.
         stale = self.select(valid_obs & ~self.fresh)
         if stale.size:
-            self._store(stale, *self.project(stale, X[self.point[stale]]))
+            self._store(stale, self.project(stale, X[self.point[stale]])[0])
         residuals = np.where(valid_obs[:, None], self.res, np.nan)
 
         obs = np.flatnonzero(inlier & valid_obs)
         pt = self.point[obs]
-        status[(status == OK) & self._behind(obs, pt, X, P)] = BEHIND
+        # Behind: against an observed ray (any model), or no projection (pinhole
+        # models project NaN at zero or negative depth).
+        with np.errstate(invalid="ignore"):
+            against = _rowdot(X[pt] - self.centre[obs], self.ray[obs]) <= 0
+        bad = against | ~np.isfinite(residuals[obs, 0])
+        status[(status == OK) & (np.bincount(pt[bad], minlength=P) > 0)] = BEHIND
 
         n_views = np.bincount(self.point[inlier], minlength=P)
-        H, _ = _normal_equations(pt, self.jac[obs], None, P)
-        sq = np.bincount(pt, np.einsum("ij,ij->i", residuals[obs], residuals[obs]), minlength=P)
+        H = self.H.copy()
+        need = (status == OK) & ~self.h_fresh
+        if need.any():
+            o = self.select(need[self.point] & inlier)
+            H_need, _ = _normal_equations(
+                self.point[o], self.project(o, X[self.point[o]])[1], None, P
+            )
+            H[need] = H_need[need]
+        sq = np.bincount(pt, _rowdot(residuals[obs], residuals[obs]), minlength=P)
         cov = np.full((P, 3, 3), np.nan)
         ok = np.flatnonzero(status == OK)
         if ok.size:

@@ -26,6 +26,12 @@ ENU_TO_NED.setflags(write=False)
 NED_TO_ENU = ENU_TO_NED.T.copy()
 NED_TO_ENU.setflags(write=False)
 
+# The same change of basis as an index permutation with signs, for the hot path:
+# ned[i] = SIGN[i] * enu[PERM[i]] for a stacked (position, velocity) 6-vector.
+STATE_PERM = np.array([1, 0, 2, 4, 3, 5])
+STATE_SIGN = np.array([1.0, 1.0, -1.0, 1.0, 1.0, -1.0])
+_STATE_SIGN2 = np.outer(STATE_SIGN, STATE_SIGN)
+
 # Row/column indices of the upper-right triangle of a 6x6 matrix, row-major:
 # (0,0) (0,1) .. (0,5) (1,1) .. (1,5) (2,2) .. (5,5) -> 21 entries.
 _TRIU6 = np.triu_indices(6)
@@ -66,6 +72,20 @@ def covariance_enu_to_ned(covariance: np.ndarray) -> np.ndarray:
         raise FrameError(f"covariance_enu_to_ned: expected a (3k, 3k) matrix, got shape {p.shape}")
     t = np.kron(np.eye(p.shape[0] // 3), ENU_TO_NED)
     return t @ p @ t.T
+
+
+def state_enu_to_ned(state: np.ndarray, covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position, velocity) 6-vector and its 6x6 covariance, ENU -> NED, by indexing.
+
+    Identical to ``enu_to_ned`` / :func:`covariance_enu_to_ned` (a permutation with
+    signs is exact in floating point) at a fraction of the cost; the uplink calls it
+    per estimate. Raises :class:`FrameError` on other shapes.
+    """
+    x = np.asarray(state, dtype=np.float64)
+    p = np.asarray(covariance, dtype=np.float64)
+    if x.shape != (6,) or p.shape != (6, 6):
+        raise FrameError(f"state_enu_to_ned: expected (6,) and (6, 6), got {x.shape} and {p.shape}")
+    return x[STATE_PERM] * STATE_SIGN, p[STATE_PERM[:, None], STATE_PERM] * _STATE_SIGN2
 
 
 def upper_triangle(matrix: np.ndarray) -> np.ndarray:

@@ -48,7 +48,7 @@ from .. import config
 from ..config import param
 from ..errors import UserError
 from ..types import TrackEstimate
-from .frames import ENU_TO_NED, TRIU6_DIAGONAL, covariance_enu_to_ned, upper_triangle
+from .frames import TRIU6_DIAGONAL, state_enu_to_ned
 from .geodesy import GeodeticOrigin
 from .link import Link, LinkParams, mavlink2
 from .signing import SigningKey, load_key
@@ -79,6 +79,8 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 # Variance standing for "not measured" where MAVLink offers only NaN for that and we
 # never send NaN: (1000 m/s)^2 makes any estimator ignore the value beside it.
 UNKNOWN_VARIANCE = 1.0e6
+_DIAG6 = np.arange(6)
+_TRIU6 = np.triu_indices(6)  # the spec's row-major upper-right triangle (frames.upper_triangle)
 
 
 class UplinkError(UserError, ValueError):
@@ -279,6 +281,12 @@ class Uplink:
         self.timesync = TimeSync(params.timesync)
         self.counters = Counters()
         self._messages = tuple(dict.fromkeys(params.messages))
+        self._floors = (
+            np.array([params.min_position_sigma] * 3 + [params.min_velocity_sigma] * 3) ** 2
+        )
+        # Attitude (pose) and angular-rate (twist) blocks: unmeasured, large variance.
+        self._pose_template = np.zeros((6, 6))
+        self._pose_template[3:, 3:] = np.eye(3) * params.attitude_variance
         self._min_interval = 1.0 / params.max_rate
         self._hb_interval = 1.0 / params.heartbeat_rate
         self._last_send: float | None = None
@@ -486,34 +494,38 @@ class Uplink:
             return self._prepare_finite(est)
 
     def _prepare_finite(self, est: TrackEstimate) -> _Prepared | None:
-        p = self.params
-        pos = ENU_TO_NED @ est.position
-        vel = ENU_TO_NED @ est.velocity
-        cov = covariance_enu_to_ned(est.covariance)
+        state = np.empty(6)
+        state[:3] = est.position
+        state[3:] = est.velocity
+        ned, cov = state_enu_to_ned(state, est.covariance)
         cov = 0.5 * (cov + cov.T)
-        floors = np.array([p.min_position_sigma] * 3 + [p.min_velocity_sigma] * 3) ** 2
-        idx = np.arange(6)
-        cov[idx, idx] = np.maximum(cov[idx, idx], floors)
-        pose6 = np.zeros((6, 6))
-        pose6[:3, :3] = cov[:3, :3]
-        pose6[3:, 3:] = np.eye(3) * p.attitude_variance
-        twist6 = np.zeros((6, 6))
-        twist6[:3, :3] = cov[3:, 3:]
-        twist6[3:, 3:] = np.eye(3) * p.attitude_variance
-        values = np.concatenate([pos, vel, cov.ravel(), pose6.ravel(), twist6.ravel(), [est.stamp]])
+        cov[_DIAG6, _DIAG6] = np.maximum(cov[_DIAG6, _DIAG6], self._floors)
+        stamp = float(est.stamp)
         # Finite in float64 and still finite once packed as float32.
-        if not np.all(np.isfinite(values)) or np.any(np.abs(values[:-1]) > _FLOAT32_MAX):
+        if not (
+            math.isfinite(stamp)
+            and np.isfinite(ned).all()
+            and np.isfinite(cov).all()
+            and np.abs(ned).max() <= _FLOAT32_MAX
+            and np.abs(cov).max() <= _FLOAT32_MAX
+        ):
             return None
-        sigma = float(np.sqrt(max(np.trace(est.covariance[:3, :3]), 0.0) / 3.0))
+        pose6 = self._pose_template.copy()
+        pose6[:3, :3] = cov[:3, :3]
+        twist6 = self._pose_template.copy()
+        twist6[:3, :3] = cov[3:, 3:]
+        c = est.covariance
+        sigma = math.sqrt(max(c[0, 0] + c[1, 1] + c[2, 2], 0.0) / 3.0)
+        pos, vel = ned[:3].tolist(), ned[3:].tolist()
         return _Prepared(
-            stamp=float(est.stamp),
+            stamp=stamp,
             track_id=int(est.track_id),
             sigma=sigma,
-            pos_ned=tuple(float(v) for v in pos),
-            vel_ned=tuple(float(v) for v in vel),
-            pose_cov=tuple(float(v) for v in upper_triangle(pose6)),
-            vel_cov21=tuple(float(v) for v in upper_triangle(twist6)),
-            vel_cov9=tuple(float(v) for v in cov[3:, 3:].ravel()),
+            pos_ned=(pos[0], pos[1], pos[2]),
+            vel_ned=(vel[0], vel[1], vel[2]),
+            pose_cov=tuple(pose6[_TRIU6].tolist()),
+            vel_cov21=tuple(twist6[_TRIU6].tolist()),
+            vel_cov9=tuple(cov[3:, 3:].ravel().tolist()),
             cov_ned=cov,
         )
 
@@ -544,7 +556,7 @@ class Uplink:
         # MAVLink ODOMETRY.quality: 1 (worst) .. 100 (best); 0 would mean "unknown".
         if self.params.max_sigma <= 0:
             return 100
-        return int(np.clip(round(100.0 * (1.0 - sigma / self.params.max_sigma)), 1, 100))
+        return min(100, max(1, round(100.0 * (1.0 - sigma / self.params.max_sigma))))
 
     def _build(self, e: _Prepared, usec: int) -> list[tuple[str, Any]]:
         out: list[tuple[str, Any]] = []

@@ -337,20 +337,26 @@ def test_a_missing_camera_is_an_error_on_diagnostics_and_the_other_keeps_working
     for k in range(3):
         cv2.imwrite(str(good / f"{k}.png"), np.full((H, W), 10 * k, np.uint8))
     cap = capture_logic(rig, tmp_path, [f"images:{good}", f"images:{tmp_path / 'unplugged'}"])
-    waits = []
+    seen = []
     runner_bad = cap.runners[1]
-    runner_bad.wait = lambda d: waits.append(d) or len(waits) >= 2
+    # While the camera is being retried, diagnostics say so; stop after the first wait.
+    runner_bad.wait = lambda delay: (
+        seen.append(M.diagnostics_from_msg(through_dds(cap.diagnostics()))) or True
+    )
     runner_good = cap.runners[0]
     runner_good.source.pacer.rate = 0.0
     frames = list(runner_good.frames())
     assert list(runner_bad.frames()) == []
     published = [cap.frame_messages(f) for f in frames]
     assert len(published) == 3 and all(len(p) == 3 for p in published)
-    statuses = {s["name"]: s for s in M.diagnostics_from_msg(through_dds(cap.diagnostics()))}
+    statuses = {s["name"]: s for s in seen[0]}
     bad = statuses["camera_capture: cam1"]
-    assert bad["level"] == 2 or "unplugged" in bad["values"]["last_error"]
+    assert bad["level"] == 2 and bad["message"].startswith("reopening in 0.5 s")
     assert "unplugged" in bad["values"]["last_error"]
-    assert statuses["camera_capture: cam0"]["values"]["frames"] == "3"
+    good_status = {s["name"]: s for s in M.diagnostics_from_msg(cap.diagnostics())}[
+        "camera_capture: cam0"
+    ]
+    assert good_status["values"]["frames"] == "3" and good_status["values"]["published"] == "3"
 
 
 def test_capture_rejects_a_source_list_that_does_not_fit_the_cameras(rig):
@@ -372,7 +378,7 @@ def test_capture_checks_the_source_size_against_the_calibration(rig, tmp_path):
     runner = cap.runners[0]
     runner.wait = lambda d: True
     assert list(runner.frames()) == []
-    assert "60x50" in runner.health().last_error or "60" in runner.health().last_error
+    assert "320x240 calibrated, but the cam0 stream delivers 60x50" in runner.health().last_error
 
 
 # --------------------------------------------------------------------------- uplink

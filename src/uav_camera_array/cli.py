@@ -8,14 +8,22 @@ Actions load inputs, call the algorithm modules and write outputs; bad input is 
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
-import sys
-from collections.abc import Sequence
+import os
 
-from . import __version__
-from .errors import UserError
+# Before NumPy loads: on a busy ground computer, multi-threaded BLAS turns the
+# stages' small (N,3)x(3,3) products into 100 ms stalls; one thread per process
+# is faster here and leaves the cores to the parallel decode/detect workers.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .errors import UserError  # noqa: E402
 
 # Order is the order of `--help`: the pipeline, then the tools around it.
 COMMANDS = (

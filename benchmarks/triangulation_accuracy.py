@@ -98,7 +98,7 @@ def run(trials: int, seed: int) -> int:
     )
     header = (
         f"{'rig':<10}{'dist m':>7}{'sig px':>7}  {'RMSE x,y,z (m)':<30}{'CRLB x,y,z (m)':<30}"
-        f"{'RMSE/CRLB x,y,z':<20}{'cv2/CRLB x,y,z':<21}{'sR/R':>7}{'off-axis':>9}"
+        f"{'RMSE/CRLB x,y,z':<21}{'cv2/CRLB x,y,z':<22}{'sR/R':>9}{'off-axis':>9}"
     )
     worst = 0.0
     failing = 0
@@ -132,7 +132,7 @@ def run(trials: int, seed: int) -> int:
                     cv_ratio = np.sqrt(np.mean((Xcv[good] - X) ** 2, axis=0)) / bound
                     cv_text = " ".join(f"{v:6.2f}" for v in cv_ratio)
                 else:
-                    cv_text = "n/a (ray >= 90 deg)"
+                    cv_text = "n/a (a ray >= 90 deg)"
                 cells += 1
                 worst = max(worst, ratio.max())
                 if ratio.max() > TARGET_RATIO:
@@ -143,8 +143,8 @@ def run(trials: int, seed: int) -> int:
                     f"{kind + '-' + str(n):<10}{distance:>7.0f}{sigma:>7.1f}  "
                     f"{' '.join(f'{v:9.3g}' for v in rmse):<30}"
                     f"{' '.join(f'{v:9.3g}' for v in bound):<30}"
-                    f"{' '.join(f'{v:6.3f}' for v in ratio):<20}{cv_text:<21}"
-                    f"{f'{100 * rel_range:.2g}%':>7}{off_axis_deg(cams, X).max():>8.1f}d{flag}"
+                    f"{' '.join(f'{v:6.3f}' for v in ratio):<21}{cv_text:<22}"
+                    f"{f'{100 * rel_range:.2g}%':>9}{off_axis_deg(cams, X).max():>8.1f}d{flag}"
                 )
     elapsed = time.perf_counter() - t0
     print()

@@ -7,8 +7,8 @@ targets spread over 50-1000 m of approach with 0.5 px noise.
 The baseline is ``cv2.triangulatePoints`` on the same points' first two views,
 given already-undistorted pixels (linear, two views, no covariance); a second
 baseline adds ``cv2.undistortPoints`` so that both sides start from raw pixels.
-Times are the best of ``--repeat`` runs in this process; the ratio is the figure
-to read (target: at most 10x ``cv2.triangulatePoints``).
+Times are the best of ``--repeat`` interleaved runs in this process; the ratio is
+the figure to read (target: at most 10x ``cv2.triangulatePoints``).
 
 Run: ``python benchmarks/triangulation_speed.py [--points N] [--repeat R]``.
 """
@@ -34,13 +34,20 @@ from uav_camera_array.triangulation import triangulate  # noqa: E402
 SIGMA_PX = 0.5
 
 
-def best_of(fn: Callable[[], object], repeat: int) -> float:
-    fn()  # warm caches and lazy imports
-    best = np.inf
+def best_times(fns: list[Callable[[], object]], repeat: int) -> list[float]:
+    """Best wall time of each function over ``repeat`` rounds.
+
+    The functions run interleaved, one after the other in every round, so that
+    a burst of load from other processes hits them alike.
+    """
+    for fn in fns:
+        fn()  # warm caches and lazy imports
+    best = [np.inf] * len(fns)
     for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
+        for i, fn in enumerate(fns):
+            t = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t)
     return best
 
 
@@ -88,9 +95,7 @@ def main() -> int:
         Xh = cv2.triangulatePoints(P0, P1, xs[0], xs[1])
         return Xh[:3] / Xh[3]
 
-    t_ours = best_of(ours, args.repeat)
-    t_cv = best_of(cv_triangulate, args.repeat)
-    t_cv_u = best_of(cv_undistort_triangulate, args.repeat)
+    t_ours, t_cv, t_cv_u = best_times([ours, cv_triangulate, cv_undistort_triangulate], args.repeat)
 
     tri = ours()
     Xcv = cv_triangulate().T

@@ -392,15 +392,17 @@ class _Problem:
         self.R = np.stack([c.pose.rotation for c in self.cameras])
         self.C = np.stack([c.pose.position for c in self.cameras])
         self.centre = self.C[self.camera]
-        self.pinhole = np.array([not c.intrinsics.is_fisheye for c in self.cameras])[self.camera]
         self.ray = np.empty((M, 3))
-        for c in np.unique(self.camera):  # over cameras
-            sel = np.flatnonzero(self.camera == c)
-            self.ray[sel] = self.cameras[c].bearings(uv[sel]) @ self.R[c].T
-        self.views_per_point = np.bincount(self.point, minlength=P)
         # Sightings in camera order: every subset taken from it in order keeps each
         # camera's rows contiguous, so the camera models see slices, not gathers.
-        self.by_camera = np.argsort(self.camera, kind="stable")
+        groups = []
+        for c in range(len(self.cameras)):  # over cameras
+            sel = np.flatnonzero(self.camera == c)
+            if sel.size:
+                self.ray[sel] = self.cameras[c].bearings(uv[sel]) @ self.R[c].T
+            groups.append(sel)
+        self.by_camera = np.concatenate(groups) if groups else np.zeros(0, np.int64)
+        self.views_per_point = np.bincount(self.point, minlength=P)
         # Residuals at the current solution, where ``fresh``.
         self.res = np.full((M, 2), np.nan)
         self.fresh = np.zeros(M, dtype=bool)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
 import threading
 import time
@@ -262,6 +263,7 @@ class V4L2Source:
         clock: Callable[[], float] = time.time,
         capture_factory: Callable[..., Any] = cv2.VideoCapture,
         monotonic: Callable[[], float] = time.monotonic,
+        read_timeout: float = 2.0,
     ) -> None:
         if pixel_format not in PIXEL_FORMATS:
             raise CaptureError(
@@ -286,6 +288,7 @@ class V4L2Source:
         self.settings: dict[str, Any] = {}
         self.warnings: list[str] = []
         self.driver_stamps = False
+        self.read_timeout = read_timeout
 
     def open(self) -> None:
         """Open the device, apply the settings and read them back.
@@ -294,6 +297,13 @@ class V4L2Source:
         pixel format; settings the driver changed (size, rate, exposure, gain)
         are kept in :attr:`warnings` and :attr:`settings` holds what it really uses.
         """
+        # OpenCV's V4L2 backend waits OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT seconds (10 by
+        # default, read once at the first frame of the process) for a frame before a read
+        # fails; a stalled camera is only reopened after that, so keep it near the stall
+        # timeout. An explicit setting in the environment wins.
+        os.environ.setdefault(
+            "OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT", str(max(1, math.ceil(self.read_timeout)))
+        )
         cap = self._factory(self.device, cv2.CAP_V4L2)
         if not cap.isOpened():
             raise CaptureError(f"{self.camera}: cannot open V4L2 device {self.device}")
@@ -915,6 +925,7 @@ def make_source(
             params.gain,
             params.stamp_offset,
             clock=clock,
+            read_timeout=params.reopen.stall_timeout,
         )
     if kind == "video":
         return VideoFileSource(

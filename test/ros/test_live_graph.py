@@ -70,7 +70,6 @@ class Feeder(Node):
         self.rig, self.kind = rig, kind
         self.rng = np.random.default_rng(0)
         self.t0 = self.get_clock().now().nanoseconds * 1e-9
-        self.k = 0
         cls = PointCloud2 if kind == "detections" else Image
         suffix = "detections" if kind == "detections" else "image_raw"
         self.pubs = {
@@ -80,8 +79,9 @@ class Feeder(Node):
         self.create_timer(1.0 / RATE, self._tick)
 
     def _tick(self) -> None:
-        t = self.k / RATE
-        stamp = self.t0 + t
+        # Stamped now, like a camera: the uplink drops estimates older than max_age.
+        stamp = self.get_clock().now().nanoseconds * 1e-9
+        t = stamp - self.t0
         p = truth(t)[0]
         for cam in self.rig.cameras:
             if self.kind == "detections":
@@ -91,7 +91,6 @@ class Feeder(Node):
             else:
                 msg = M.image_to_msg(render(cam, p), stamp, f"{cam.name}_optical", TYPES)
             self.pubs[cam.name].publish(msg)
-        self.k += 1
 
     def position_at(self, stamp: float) -> np.ndarray:
         return truth(stamp - self.t0)[0]

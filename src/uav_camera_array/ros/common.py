@@ -32,6 +32,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -147,7 +148,7 @@ def run_node(
         try:
             node = factory()
         except (UserError, ConfigError) as exc:
-            rclpy.logging.get_logger("uav_camera_array").fatal(str(exc))
+            get_logger("uav_camera_array").fatal(str(exc))
             return 2
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)

@@ -39,8 +39,12 @@ NODE = "associator"
 
 
 class AssociatorNode(Node):
-    def __init__(self, name: str = NODE) -> None:
-        super().__init__(name)
+    def __init__(self, name: str = NODE, **node_options: Any) -> None:
+        """``node_options``: rclpy ``Node`` keywords (``context``, ``parameter_overrides``, ...).
+
+        Raises :class:`~uav_camera_array.errors.UserError` for a bad parameter or calibration.
+        """
+        super().__init__(name, **node_options)
         source = self.get_name()
         params_cls = stage_params_class(
             association.AssociatorStage, association, "AssociationParams"

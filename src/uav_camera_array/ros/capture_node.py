@@ -36,8 +36,12 @@ NODE = "camera_capture"
 class CameraCaptureNode(Node):
     """The capture node; :meth:`close` stops the camera threads."""
 
-    def __init__(self, name: str = NODE) -> None:
-        super().__init__(name)
+    def __init__(self, name: str = NODE, **node_options: Any) -> None:
+        """``node_options``: rclpy ``Node`` keywords (``context``, ``parameter_overrides``, ...).
+
+        Raises :class:`~uav_camera_array.errors.UserError` for a bad parameter or calibration.
+        """
+        super().__init__(name, **node_options)
         self.group = SettingsGroup(CaptureParams, self.get_name())
         self.binding = ParameterBinding(self, [self.group])
         params: CaptureParams = self.group.settings

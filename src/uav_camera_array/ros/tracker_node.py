@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
@@ -42,8 +43,12 @@ NODE = "tracker"
 
 
 class TrackerNode(Node):
-    def __init__(self, name: str = NODE) -> None:
-        super().__init__(name)
+    def __init__(self, name: str = NODE, **node_options: Any) -> None:
+        """``node_options``: rclpy ``Node`` keywords (``context``, ``parameter_overrides``, ...).
+
+        Raises :class:`~uav_camera_array.errors.UserError` for a bad parameter or calibration.
+        """
+        super().__init__(name, **node_options)
         source = self.get_name()
         params_cls = stage_params_class(tracking.TrackerStage, tracking, "TrackerStageParams")
         self.shared = SettingsGroup(SharedParams, source)

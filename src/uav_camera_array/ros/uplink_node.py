@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -26,8 +27,12 @@ NODE = "mavlink_uplink"
 
 
 class MavlinkUplinkNode(Node):
-    def __init__(self, name: str = NODE) -> None:
-        super().__init__(name)
+    def __init__(self, name: str = NODE, **node_options: Any) -> None:
+        """``node_options``: rclpy ``Node`` keywords (``context``, ``parameter_overrides``, ...).
+
+        Raises :class:`~uav_camera_array.errors.UserError` for a bad parameter or calibration.
+        """
+        super().__init__(name, **node_options)
         self.group = SettingsGroup(UplinkParams, self.get_name())
         self.binding = ParameterBinding(self, [self.group])
         params: UplinkParams = self.group.settings

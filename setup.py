@@ -19,7 +19,6 @@ setup(
         # under <prefix>/share/uav_camera_array/bags after `pip install .` or colcon.
         (f"share/{PACKAGE}/bags", glob("bags/README.md")),
         (f"share/{PACKAGE}/bags/sample", glob("bags/sample/*.*")),
-        (f"share/{PACKAGE}/bags/sample/bag", glob("bags/sample/bag/*")),
         (f"share/{PACKAGE}/bags/sample/calib", glob("bags/sample/calib/*.yaml")),
         # Node executables: `ros2 run uav_camera_array <name>` looks in lib/<package>/.
         (f"lib/{PACKAGE}", glob("nodes/*")),

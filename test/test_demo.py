@@ -16,7 +16,7 @@ def test_sample_recording_is_bundled_with_calibration_and_under_20_mb():
     bag, calib = demo.sample_bag()
     assert (bag / "metadata.yaml").is_file()
     assert (calib / "extrinsics.yaml").is_file()
-    size = sum(p.stat().st_size for p in bag.parent.rglob("*") if p.is_file())
+    size = sum(p.stat().st_size for p in bag.rglob("*") if p.is_file())
     assert size <= 20 * 1024 * 1024, size
 
 
@@ -39,12 +39,12 @@ def test_sample_is_found_under_the_install_prefix_share_folder(tmp_path, monkeyp
     pkg = tmp_path / "prefix" / "lib" / "python3.11" / "site-packages" / "uav_camera_array"
     pkg.mkdir(parents=True)
     sample = tmp_path / "prefix" / "share" / "uav_camera_array" / "bags" / demo.SAMPLE
-    (sample / "bag").mkdir(parents=True)
-    (sample / "bag" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
-    (sample / "calib").mkdir()
+    (sample / "calib").mkdir(parents=True)
+    (sample / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (sample / "calib" / "extrinsics.yaml").write_text("cameras: {}\n")
     monkeypatch.setattr(pipeline, "__file__", str(pkg / "pipeline.py"))
     monkeypatch.setattr(pipeline.sys, "prefix", str(tmp_path / "elsewhere"))
-    assert demo.sample_bag() == (sample / "bag", sample / "calib")
+    assert demo.sample_bag() == (sample, sample / "calib")
 
 
 def test_missing_sample_is_a_one_line_error(tmp_path, monkeypatch):

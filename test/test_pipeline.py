@@ -300,6 +300,8 @@ def test_topic_plan_prefers_raw_images_and_reports_superseded_detections():
             "/cam0/detections": "sensor_msgs/msg/PointCloud2",
             "/cam1/detections": "sensor_msgs/msg/PointCloud2",
             "/cam9/image_raw": "sensor_msgs/msg/Image",
+            "/cam0/camera_info": "sensor_msgs/msg/CameraInfo",
+            "/tf_static": "tf2_msgs/msg/TFMessage",
         },
         ["cam0", "cam1"],
     )
@@ -307,3 +309,4 @@ def test_topic_plan_prefers_raw_images_and_reports_superseded_detections():
     assert plan.detections == {"/cam1/detections": "cam1"}
     assert plan.superseded == {"/cam0/detections": "cam0"}
     assert set(plan.unknown) == {"/cam0/image_raw/compressed", "/cam9/image_raw"}
+    assert set(plan.passive) == {"/cam0/camera_info", "/tf_static"}

@@ -62,6 +62,17 @@ COMPRESSED_SUFFIX = "/image_raw/compressed"
 DETECTIONS_SUFFIX = "/detections"
 CAMERA_INFO_SUFFIX = "/camera_info"
 TRUTH_TOPIC = "/ground_truth/tracks"
+PASSIVE_TOPICS = frozenset(
+    {
+        "/tf",
+        "/tf_static",
+        "/rosout",
+        "/parameter_events",
+        "/clock",
+        "/diagnostics",
+        "/events/write_split",
+    }
+)
 
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
@@ -504,13 +515,13 @@ class TopicPlan:
     images: dict[str, str]  # topic -> camera
     detections: dict[str, str]  # topic -> camera
     truth: str | None
-    camera_info: dict[str, str]
+    passive: dict[str, str]  # known topics with no use here (camera_info, tf, rosout, ...)
     superseded: dict[str, str]  # detections topics ignored because images are present
     unknown: dict[str, str]  # topic -> msgtype
 
     @property
     def read_topics(self) -> list[str]:
-        topics = list(self.images) + list(self.detections) + list(self.camera_info)
+        topics = list(self.images) + list(self.detections)
         return topics + ([self.truth] if self.truth else [])
 
 
@@ -538,8 +549,10 @@ def plan_topics(topics: Mapping[str, str], cameras: Sequence[str]) -> TopicPlan:
             by_camera_img[cam] = topic  # raw wins
         elif cam in known and kind == DETECTIONS_SUFFIX and msgtype == CLOUD_TYPE:
             dets[topic] = cam
-        elif cam in known and kind == CAMERA_INFO_SUFFIX:
-            info[topic] = cam
+        elif kind == CAMERA_INFO_SUFFIX or topic in PASSIVE_TOPICS:
+            # Known ROS topics the replay has no use for: the calibration comes
+            # from --calib, the tf tree from extrinsics.yaml. Not worth a warning.
+            info[topic] = cam or msgtype
         else:
             unknown[topic] = msgtype
     for cam, topic in by_camera_img.items():
@@ -767,6 +780,7 @@ def replay(
             "images": dict(plan.images),
             "detections": dict(plan.detections),
             "truth": str(truth_csv) if truth_csv is not None else plan.truth,
+            "not_needed": sorted(plan.passive),
         },
         "workers": run.workers,
         "executor": run.executor,

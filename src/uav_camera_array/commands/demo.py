@@ -1,6 +1,6 @@
 """``uav-camera-array demo [-o OUT]``: the bundled sample flight through the whole pipeline.
 
-Replays ``bags/<sample>/`` (a simulated recording with its ``calib/`` and
+Replays ``bags/sample/`` (a simulated recording with its ``calib/`` and
 ground truth, see ``bags/README.md``) exactly as ``replay`` would, then prints
 the accuracy against the truth and where the outputs are. The sample is found
 in the source checkout or, after ``pip install .``, under
@@ -25,17 +25,21 @@ class DemoError(UserError):
 
 
 def sample_bag() -> tuple[Path, Path]:
-    """(bag folder, calib folder) of the bundled sample; raises :class:`DemoError` if absent."""
-    root = find_data("bags", SAMPLE, marker="calib")
-    if root is None:
+    """(bag folder, calib folder) of the bundled sample; raises :class:`DemoError` if absent.
+
+    The sample is what ``uav-camera-array simulate`` writes: a rosbag2 folder
+    that also holds the true calibration in ``calib/`` and ``truth.csv``.
+    """
+    bag = find_data("bags", SAMPLE, marker="metadata.yaml")
+    if bag is None:
         raise DemoError(
             f"the sample recording bags/{SAMPLE}/ is not installed (reinstall the package, "
-            "or run `uav-camera-array replay BAG --calib DIR -o OUT` on your own bag)"
+            "or run `uav-camera-array replay BAG --calib DIR -o OUT` on a bag of your own)"
         )
-    bag = root / "bag"
-    if not (bag / "metadata.yaml").is_file():
-        raise DemoError(f"{bag}: the sample recording is incomplete (no metadata.yaml)")
-    return bag, root / "calib"
+    calib = bag / "calib"
+    if not (calib / "extrinsics.yaml").is_file():
+        raise DemoError(f"{calib}: the sample recording has no calibration (extrinsics.yaml)")
+    return bag, calib
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -113,6 +113,17 @@ def test_udp_peer_gone_is_reported_and_traffic_resumes_with_fresh_estimates_only
     assert min(stamps) >= back_at - 0.1 - 0.01  # nothing older than max_age was replayed
 
 
+def test_udpin_waits_for_the_autopilot_and_answers_where_it_spoke_from():
+    port = free_port()
+    params = {"link": {"connection": f"udpin:127.0.0.1:{port}"}, "timesync": {"enabled": False}}
+    up = Uplink(config.from_parameters(UplinkParams, params, "test"))
+    with up, AutopilotPeer(f"udpout:127.0.0.1:{port}") as autopilot:
+        # Until the autopilot speaks we have nowhere to send; then it gets everything.
+        assert poll_until(up, lambda: up.link.alive(), 3.0, submit=up)
+        assert poll_until(up, lambda: autopilot.received("ODOMETRY"), 3.0, submit=up)
+        assert poll_until(up, lambda: autopilot.received("HEARTBEAT"), 2.5)  # 1 Hz
+
+
 def test_tcp_port_closed_is_reported_and_retried_with_doubling_backoff():
     port = free_port(socket.SOCK_STREAM)
     clock = FakeClock()

@@ -299,6 +299,22 @@ def test_non_finite_values_are_never_sent(peer, position, cov_scale):
     assert up.counters.dropped_nonfinite == 1
 
 
+def test_pose_only_input_marks_velocity_unknown(peer):
+    origin = {"enabled": True, "latitude": 55.0, "longitude": 5.0, "height": 200.0}
+    messages = ["odometry", "vision_position_estimate", "vision_speed_estimate", "gps_input"]
+    with make_uplink(
+        peer, messages=messages, origin=origin, send_velocity=False, input_topic="/uav/pose_cov"
+    ) as up:
+        up.submit(estimate(time.time(), velocity=(0.0, 0.0, 0.0)))
+        (odo,) = peer.wait_for("ODOMETRY")
+        (gps,) = peer.wait_for("GPS_INPUT")
+        peer.wait_for("VISION_POSITION_ESTIMATE")
+    assert np.array(odo.velocity_covariance)[[0, 6, 11]].min() >= 1e6  # (1000 m/s)^2: unknown
+    ignored = mav.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ | mav.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+    assert gps.ignore_flags & ignored == ignored
+    assert peer.received("VISION_SPEED_ESTIMATE") == []
+
+
 def test_zero_covariance_is_floored_not_sent_as_perfect(peer):
     with make_uplink(peer, min_position_sigma=0.02, min_velocity_sigma=0.1) as up:
         up.submit(estimate(time.time(), cov=np.zeros((6, 6))))
@@ -357,5 +373,9 @@ def test_parameters_that_do_not_fit_together_are_refused():
         config.from_parameters(UplinkParams, {"messages": ["gps_input"]}, "test")
     with pytest.raises(config.ConfigError, match="messages: unknown message 'gps'"):
         config.from_parameters(UplinkParams, {"messages": ["gps"]}, "test")
+    with pytest.raises(
+        config.ConfigError, match="send_velocity: must be false for pose-only input"
+    ):
+        config.from_parameters(UplinkParams, {"input_topic": "/uav/pose_cov"}, "test")
     with pytest.raises(config.ConfigError, match="link.connection"):
         config.from_parameters(UplinkParams, {"link": {"connection": "udpout:localhost"}}, "test")

@@ -208,6 +208,12 @@ class UplinkParams:
                 raise UplinkError(
                     f"messages: unknown message {name!r} (known: {', '.join(MESSAGES)})"
                 )
+        if self.send_velocity and self.input_topic.rstrip("/").endswith("pose_cov"):
+            # A pose carries no velocity: sending its zeros with a small variance
+            # would tell the autopilot it is standing still.
+            raise UplinkError(
+                f"send_velocity: must be false for pose-only input (input_topic {self.input_topic})"
+            )
         if "gps_input" in self.messages and not self.origin.enabled:
             raise UplinkError("messages: gps_input needs a WGS-84 origin (origin.enabled: true)")
 

@@ -25,7 +25,7 @@ def test_demo_prints_accuracy_and_where_the_outputs_are(tmp_path, capsys):
     assert main(["demo", "-o", str(out)]) == 0
     text = capsys.readouterr().out
     assert "accuracy against /ground_truth/tracks" in text
-    for word in ("RMSE", "MOTA", "ID switches"):
+    for word in ("RMSE x", "MOTA", "identity switches"):
         assert word in text, word
     assert str(out / "tracks.csv") in text
     report = json.loads((out / "report.json").read_text())

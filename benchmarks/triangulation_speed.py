@@ -110,7 +110,7 @@ def main() -> int:
 
     print(
         f"{P} points x {n} views, sigma {SIGMA_PX} px, runway rig, targets 50-1000 m "
-        f"({100 * in_view:.1f} % of sightings on the sensor); best of {args.repeat} runs"
+        f"({100 * in_view:.1f} % of sightings on the sensor); best of {args.repeat} interleaved runs"
     )
     print(f"{'method':<55}{'time ms':>9}{'us/point':>10}{'ours/this':>11}")
     rows = [

@@ -17,10 +17,12 @@ call each camera model once) and over LM iterations / robust rounds.
    fisheye paper (eq. 3), with per-point 3x3 normal equations, per-point
    Marquardt damping and per-point convergence (converged points leave the
    batch).
-3. Robustness: a view whose leave-one-out residual exceeds
-   ``max(robust_sigma * sigma_px, robust_gate_px)`` is dropped (worst first, one
-   per point per round, only while 3 or more views remain) and the point solved
-   again, so one false sighting does not drag the point.
+3. Robustness: points whose residuals are too large for their noise (and
+   points whose solve failed) are solved again without each of their views in
+   turn; the view whose removal leaves the others agreeing best is dropped if
+   its residual against them exceeds ``max(robust_sigma * sigma_px,
+   robust_gate_px)`` (one per point per round, only while 3 or more views
+   remain), so one false sighting does not drag the point.
 4. Checks: fewer than ``min_views`` cameras, rays within ``min_parallax_deg`` of
    each other, a solution behind a camera (negative depth for pinhole models,
    opposite to the observed ray for any model) and non-convergence give a status
@@ -188,15 +190,18 @@ def triangulate(
         thr = max(params.robust_sigma * prob.sigma_px, params.robust_gate_px)
         for _ in range(int(prob.views_per_point.max(initial=0))):
             counts = np.bincount(prob.point[inlier], minlength=P)
-            candidates = (status == OK) & (counts >= 3)
-            if not candidates.any():
+            enough = counts >= 3
+            candidates = (status == OK) & enough
+            failed = ((status == BEHIND) | (status == DIVERGED)) & enough
+            if not (candidates.any() or failed.any()):
                 break
-            drop = prob.worst_outlier(candidates, inlier, X, thr)
+            drop = prob.false_views(candidates, failed, inlier, thr, params)
             if drop.size == 0:
                 break
             inlier[drop] = False
             resolve = np.zeros(P, dtype=bool)
             resolve[prob.point[drop]] = True
+            status[resolve] = OK
             status[resolve & (prob.parallax_deg(inlier) < params.min_parallax_deg)] = PARALLEL
             resolve &= status == OK
             X, status = prob.solve(resolve, inlier, X, status, params)
@@ -639,49 +644,72 @@ class _Problem:
 
     # ----------------------------------------------------------------- robustness
 
-    def worst_outlier(
-        self, candidates: np.ndarray, inlier: np.ndarray, X: np.ndarray, thr_px: float
+    def false_views(
+        self,
+        candidates: np.ndarray,
+        failed: np.ndarray,
+        inlier: np.ndarray,
+        thr_px: float,
+        params: TriangulationParams,
     ) -> np.ndarray:
-        """Sightings to drop: per candidate point, the view with the largest leave-one-out
-        residual if that exceeds ``thr_px``.
+        """Sightings to drop, at most one per point: the view without which the rest
+        agree best, if it disagrees with them by more than ``thr_px``.
 
-        The leave-one-out residual of view i is ``(I - J_i H^-1 J_i^T)^-1 r_i``: to
-        first order the residual view i would have against the point solved
-        without it, so a false view cannot hide by dragging the point towards it.
-        Its squared Mahalanobis norm ``r_i^T (I - J_i H^-1 J_i^T)^-1 r_i`` is
-        sigma_px^2 times a chi-square with 2 degrees of freedom for a good view.
-        Screens with the residuals the last solve left at the solution.
+        ``candidates`` are solved points, ``failed`` points whose solve failed
+        (behind a camera or diverged: a far-off false view can do that to the
+        DLT), all with 3 or more inlier views. A solved point is tested only if its
+        total squared residual exceeds ``thr_px^2``: leaving view i out lowers the
+        total by (to first order, exactly for a linear model)
+        ``r_i^T (I - J_i H^-1 J_i^T)^-1 r_i``, the squared leave-one-out residual,
+        which can therefore not exceed the total. The test itself is exact: every
+        point is solved once without each of its views (all in one batched call),
+        the view whose removal leaves the smallest reprojection cost is the
+        suspect, and it is dropped if its residual against the solution of the
+        others exceeds ``thr_px`` (or, for a failed point, if the others solve).
         """
         obs = np.flatnonzero(candidates[self.point] & inlier & self.fresh)
-        # For a linear model the statistic of view i is exactly the drop in the
-        # point's total squared residual when view i is left out, so it cannot
-        # exceed that total: points whose total is below the gate need no test.
         total = np.bincount(self.point[obs], _rowdot(self.res[obs], self.res[obs]), self.n_points)
-        obs = obs[total[self.point[obs]] > thr_px * thr_px]
-        if obs.size == 0:
-            return obs
-        obs = obs[np.argsort(self.camera[obs], kind="stable")]
-        pt = self.point[obs]
-        r, J = self.project(obs, X[pt])
-        H, _ = _normal_equations(pt, J, None, self.n_points)
-        Hinv = _inverse_3x3(H)[pt]
-        JH = J @ Hinv
-        # (L, 2, 2) hat-matrix block J_i H^-1 J_i^T, entries written out
-        l00 = np.einsum("nj,nj->n", JH[:, 0], J[:, 0])
-        l01 = np.einsum("nj,nj->n", JH[:, 0], J[:, 1])
-        l11 = np.einsum("nj,nj->n", JH[:, 1], J[:, 1])
-        a, b, dd = 1.0 - l00, -l01, 1.0 - l11
-        det = a * dd - b * b
-        with np.errstate(invalid="ignore", divide="ignore"):
-            # r^T (I - lev)^-1 r with the symmetric 2x2 inverse written out
-            stat = (dd * r[:, 0] ** 2 - 2.0 * b * r[:, 0] * r[:, 1] + a * r[:, 1] ** 2) / det
-        # A view the point cannot be solved without (det ~ 0) cannot be tested.
-        stat = np.where((det > 1e-9) & np.isfinite(stat), stat, 0.0)
-        order = np.lexsort((-stat, pt))
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = pt[order[1:]] != pt[order[:-1]]
-        worst = order[first]
-        return obs[worst[stat[worst] > thr_px * thr_px]]
+        test = (candidates & (total > thr_px * thr_px)) | failed
+        o = np.flatnonzero(test[self.point] & inlier)
+        if o.size == 0:
+            return o
+        o = o[np.argsort(self.point[o], kind="stable")]
+        pt = self.point[o]
+        # One virtual point per left-out sighting j, seen by the other sightings of
+        # j's point: its block of the (sorted) list minus j itself.
+        first = np.flatnonzero(np.r_[True, pt[1:] != pt[:-1]])
+        size = np.diff(np.r_[first, o.size])
+        seg = np.repeat(np.arange(first.size), size)
+        n_of = size[seg]
+        virt = np.repeat(np.arange(o.size), n_of)
+        within = np.arange(virt.size) - np.repeat(np.cumsum(n_of) - n_of, n_of)
+        member = first[seg][virt] + within
+        keep = member != virt
+        sub = o[member[keep]]
+        loo = triangulate(
+            self.cameras,
+            virt[keep],
+            self.camera[sub],
+            self.uv[sub],
+            n_points=o.size,
+            sigma_px=self.sigma_px,
+            robust=False,
+            params=params,
+        )
+        cost = np.where(loo.valid, loo.rms**2 * loo.n_views, np.inf)
+        # Per point, the left-out sighting whose removal leaves the lowest cost.
+        order = np.lexsort((cost, pt))
+        best = order[np.r_[True, pt[order[1:]] != pt[order[:-1]]]]
+        best = best[np.isfinite(cost[best])]
+        if best.size == 0:
+            return best
+        suspect = o[best]
+        by_cam = np.argsort(self.camera[suspect], kind="stable")
+        suspect, best = suspect[by_cam], best[by_cam]
+        r, _ = self.project(suspect, loo.points[best])
+        with np.errstate(invalid="ignore"):
+            far = ~(np.hypot(r[:, 0], r[:, 1]) <= thr_px)
+        return suspect[far | failed[self.point[suspect]]]
 
     # -------------------------------------------------------------------- output
 

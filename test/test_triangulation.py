@@ -189,7 +189,9 @@ def _four_view_points_with_a_false_view(n_points: int, sigma: float, seed: int):
     uv = uv + rng.normal(0, sigma, uv.shape)
     false = np.arange(n_points) * 4 + rng.integers(0, 4, n_points)
     angle = rng.uniform(0, 2 * np.pi, n_points)
-    offset = rng.uniform(15.0, 300.0, n_points)
+    # From just beyond the gate to far enough that the DLT of all four views
+    # lands behind a camera.
+    offset = rng.uniform(15.0, 1000.0, n_points)
     uv[false] += offset[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
     return cams, X, point, camera, uv, false
 

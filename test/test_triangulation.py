@@ -217,8 +217,10 @@ def test_without_robust_mode_a_false_view_drags_the_point():
     tri = triangulate(cams, point, camera, uv, sigma_px=sigma, robust=False)
     assert tri.inlier.all()
     e = tri.points - X
-    nees = np.einsum("ni,nij,nj->n", e, np.linalg.inv(tri.covariance), e)
-    assert np.median(nees) > 21.1
+    with np.errstate(invalid="ignore"):
+        nees = np.einsum("ni,nij,nj->n", e, np.linalg.inv(tri.covariance), e)
+    # Dragged far outside its own covariance, or pushed behind a camera.
+    assert np.all(~tri.valid | (nees > 21.1))
 
 
 def test_clean_views_are_kept():

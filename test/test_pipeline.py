@@ -163,6 +163,9 @@ def test_replay_writes_csvs_report_and_evaluation(replayed):
     assert set(report["stages"]) == {"read", "deserialize", "detect", "associate", "track", "write"}
     assert report["realtime_factor"] > 0
     assert report["counts"]["truth_rows"] == 60
+    # The nodes' own health counters: every frame reached the detector node's logic.
+    assert report["nodes"]["detector: cam0"]["received"] == 60
+    assert report["nodes"]["detector: cam0"]["published"] == 60
     assert "evaluation" in report and report["evaluation"]["truth"] == "/ground_truth/tracks"
     assert (out / "detections.csv").read_text().startswith("stamp,camera,u,v,area,intensity\n")
 

@@ -196,6 +196,7 @@ class ReplayStats:
     unknown_topics: collections.Counter = field(default_factory=collections.Counter)
     superseded_detections: collections.Counter = field(default_factory=collections.Counter)
     undeserializable: int = 0
+    late_frames: int = 0
     warnings: list[str] = field(default_factory=list)
     first_stamp: float | None = None
     last_stamp: float | None = None
@@ -244,6 +245,7 @@ class ReplayStats:
             },
             "drops": {
                 "undeserializable_messages": self.undeserializable,
+                "late_frames_dropped_by_association": self.late_frames,
                 "image_size_mismatch": dict(sorted(self.size_mismatch.items())),
                 "image_decode_failed": dict(sorted(self.decode_failed.items())),
                 "unknown_topics": dict(sorted(self.unknown_topics.items())),
@@ -374,6 +376,11 @@ def _process_run(
     return _PROCESS_LANE.run(camera, stamp, data, msgtype, tracks)
 
 
+def _process_statuses() -> list[dict[str, Any]]:
+    assert _PROCESS_LANE is not None, "worker process not initialised"
+    return _PROCESS_LANE.logic.statuses()
+
+
 class _Done:
     """A finished "future" so detection messages queue up in order with images."""
 
@@ -489,6 +496,12 @@ class DetectionLanes:
         while self._pending:
             out.append(self._pending.popleft().result())
         return out
+
+    def statuses(self) -> list[dict[str, Any]]:
+        """The detector logic's diagnostic statuses of every lane (per camera)."""
+        if self.executor == "process":
+            return [s for pool in self._pools for s in pool.submit(_process_statuses).result()]
+        return [s for lane in self._lanes for s in lane.logic.statuses()]
 
     def close(self) -> None:
         """Stop the workers (pending work is cancelled)."""
@@ -787,6 +800,10 @@ def replay(
         "ignored_parameters": {n: list(s.ignored) for n, s in settings.items() if s.ignored},
     }
     report.update(run.stats.to_dict())
+    report["nodes"] = {
+        st["name"]: {"level": st["level"], "message": st["message"], **st["values"]}
+        for st in run.node_statuses
+    }
     result = ReplayResult(out_dir, report, files=dict(run.files))
     if run.error is None or isinstance(run.error, UserError):
         _evaluate_into(result, run.truth_rows, run.track_rows, truth_csv, plots, run.stats)
@@ -842,6 +859,7 @@ class _ReplayRun:
         self.executor = ""
         self._last_diag = -math.inf
         self._tf_written = False
+        self.node_statuses: list[dict[str, Any]] = []
         self._image_topic = {cam: topic for topic, cam in plan.images.items()}
         for node, s in settings.items():
             if s.ignored:
@@ -938,6 +956,10 @@ class _ReplayRun:
                 self._observations(obs_msg)
             if stats.last_stamp is not None:
                 self._diagnostics(stats.last_stamp)
+            self.node_statuses = (
+                lanes.statuses() + self.associator.statuses() + self.tracker.statuses()
+            )
+            stats.late_frames = int(getattr(self.associator.stage.builder, "late", 0))
 
     def _deserialize(self, reader, m) -> Any:
         """The message of a raw record, or None (skipped and counted) if it does not deserialise."""

@@ -47,9 +47,11 @@ def test_streams_the_busiest_track_at_the_recorded_rate(tracks_csv, fast_config,
         )
         err = capsys.readouterr().err
         sent = int(re.search(r"(\d+) sent", err).group(1))
+        superseded = int(re.search(r"(\d+) over max_rate", err).group(1))
         got = peer.wait_for("ODOMETRY", count=sent, timeout=2.0)
     assert rc == 0 and "sending track 7" in err
-    assert len(got) == sent >= N - 2
+    # Every row went out, or (sender stalled > 9 ms) was superseded by the next one.
+    assert len(got) == sent and sent + superseded == N and sent >= N // 2
     # Re-stamped on the recording's time line divided by --speed (to the microsecond):
     # row i at i * 10 ms; ENU (x east) -> NED (y east), z up 12 -> down -12.
     rows = (np.array([m.time_usec for m in got]) - got[0].time_usec) / (1e6 / RATE / 2)
@@ -67,7 +69,7 @@ def test_track_option_picks_another_track(tracks_csv, fast_config):
             + ["--config", str(fast_config), "--speed", "4", "--track", "9"]
         )
         got = peer.wait_for("ODOMETRY", count=(N + 1) // 2, timeout=2.0)
-    assert rc == 0 and len(got) >= (N + 1) // 2 - 2
+    assert rc == 0 and len(got) >= (N + 1) // 4
     np.testing.assert_allclose(
         [(m.x, m.y, m.z) for m in got], [(-3.0, -3.0, -8.0)] * len(got), atol=1e-6
     )

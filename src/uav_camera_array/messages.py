@@ -391,16 +391,34 @@ def image_to_msg(img: np.ndarray, stamp: float, frame_id: str, types: MessageTyp
     )
 
 
+# PNG settings for dark, sparse frames (NIR): no row filter and run-length deflate
+# are both smaller and 3-5x faster to encode than libpng's default adaptive filters
+# on mostly-zero images; decoding is ordinary PNG.
+PNG_SPARSE = (
+    cv2.IMWRITE_PNG_STRATEGY,
+    cv2.IMWRITE_PNG_STRATEGY_RLE,
+    cv2.IMWRITE_PNG_FILTER,
+    cv2.IMWRITE_PNG_FILTER_NONE,
+)
+
+
 def compressed_image_to_msg(
-    img: np.ndarray, stamp: float, frame_id: str, types: MessageTypes, png_level: int = 3
+    img: np.ndarray,
+    stamp: float,
+    frame_id: str,
+    types: MessageTypes,
+    png_level: int = 3,
+    png_params: Sequence[int] = (),
 ) -> Any:
     """``sensor_msgs/CompressedImage`` PNG of a grey image, format ``mono8; png compressed``.
 
-    ``png_level`` is zlib's 0-9 (what ``image_transport``'s ``png_level`` sets).
+    ``png_level`` is zlib's 0-9 (what ``image_transport``'s ``png_level`` sets);
+    ``png_params``: further ``cv2.IMWRITE_PNG_*`` pairs (e.g. :data:`PNG_SPARSE`).
     Raises :class:`MessageError` for anything but a (H, W) uint8/uint16 array.
     """
     img = _check_mono(img, "sensor_msgs/CompressedImage")
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, int(png_level)])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_level), *map(int, png_params)]
+    ok, buf = cv2.imencode(".png", img, params)
     if not ok:
         raise MessageError("sensor_msgs/CompressedImage: PNG encoding failed")
     encoding = "mono16" if img.dtype == np.uint16 else "mono8"

@@ -1,0 +1,89 @@
+"""``uav-camera-array simulate SCENARIO.yaml -o BAG``: render a synthetic flight into a rosbag2.
+
+Thin action over :func:`uav_camera_array.sim.record.simulate`: load the scenario,
+render, print what was written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+from ..bagio import BagError
+from ..sim.record import simulate
+from ..sim.scenario import ScenarioError, load_scenario
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="render a synthetic multi-camera flight into a rosbag2, with ground truth",
+        description="Render the cameras of a scenario (config/scenarios/*.yaml) through their "
+        "lens models into a rosbag2: PNG CompressedImage on /<camera>/image_raw/compressed "
+        "(or raw Image with --raw-images), CameraInfo, /ground_truth/tracks and /tf_static; "
+        "plus BAG/calib/ (the true calibration), BAG/truth.csv and BAG/truth_pixels.csv.",
+    )
+    parser.add_argument("scenario", type=Path, metavar="SCENARIO.yaml", help="scenario file")
+    parser.add_argument(
+        "-o", "--out", type=Path, required=True, metavar="BAG", help="bag folder to create"
+    )
+    parser.add_argument(
+        "--storage",
+        choices=("mcap", "sqlite3"),
+        default="mcap",
+        help="rosbag2 storage (default mcap)",
+    )
+    parser.add_argument(
+        "--raw-images", action="store_true", help="write sensor_msgs/Image on /<camera>/image_raw"
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="override the scenario duration"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=None, metavar="N", help="override the scenario seed"
+    )
+    parser.add_argument(
+        "--png-level", type=int, default=3, choices=range(10), metavar="0-9",
+        help="zlib level of the PNG images (default 3)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--force", action="store_true", help="replace BAG if it is an existing bag folder"
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate; returns 0. Raises ScenarioError / BagError (one-line UserErrors)."""
+    if args.duration is not None and not args.duration > 0:
+        raise ScenarioError(
+            f"--duration: expected a positive number of seconds, got {args.duration}"
+        )
+    scenario = load_scenario(args.scenario)
+    out: Path = args.out
+    if out.exists() and args.force:
+        # only ever delete something that is recognisably a bag folder
+        if not (out / "metadata.yaml").is_file():
+            raise BagError(f"{out}: --force replaces only a bag folder (no metadata.yaml here)")
+        shutil.rmtree(out)
+    result = simulate(
+        scenario,
+        out,
+        storage=args.storage,
+        raw_images=args.raw_images,
+        duration=args.duration,
+        seed=args.seed,
+        png_level=args.png_level,
+    )
+    frames = sum(result.frames.values())
+    print(
+        f"simulated {scenario.name}: {result.duration:.1f} s, {len(result.frames)} cameras, "
+        f"{frames} frames ({sum(result.dropped.values())} dropped), {result.truth_samples} truth samples "
+        f"in {result.wall_time:.1f} s ({result.duration / max(result.wall_time, 1e-9):.2f}x real time)",
+        file=sys.stdout,
+    )
+    print(
+        f"bag: {out} ({result.bag_bytes / 1e6:.1f} MB); calibration: {out / 'calib'}; truth: {out / 'truth.csv'}"
+    )
+    return 0

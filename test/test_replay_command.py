@@ -102,3 +102,24 @@ def test_damaged_bag_exits_2_naming_the_bag(tmp_path, capsys):
     code = main(["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and str(bag) in err
+
+
+def test_replaying_again_into_the_same_folder_replaces_the_previous_outputs(
+    flight, tmp_path, capsys
+):
+    bag, calib = flight
+    args = ["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path), "--no-plots"]
+    assert main(args) == 0
+    first = (tmp_path / "tracks.csv").read_text()
+    assert main(args) == 0
+    assert (tmp_path / "tracks.csv").read_text() == first
+    assert (tmp_path / "bag" / "metadata.yaml").is_file()
+
+
+def test_an_output_folder_holding_something_else_as_bag_is_not_deleted(flight, tmp_path, capsys):
+    bag, calib = flight
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "bag" / "precious.txt").write_text("mine")
+    code = main(["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path)])
+    assert code == 2 and "not a previous replay's output bag" in capsys.readouterr().err
+    assert (tmp_path / "bag" / "precious.txt").read_text() == "mine"

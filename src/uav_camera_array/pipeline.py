@@ -664,9 +664,14 @@ def find_truth(bag: Path) -> Path | None:
 
 
 class _Outputs:
-    """OUT/ files, opened lazily and closed in ``finally`` by :func:`replay`."""
+    """OUT/ files, written incrementally and closed (always) by :meth:`close`.
+
+    Raises ReplayError when OUT/bag exists and is not a previous replay's bag,
+    BagError when the bag cannot be created.
+    """
 
     def __init__(self, out_dir: Path, write_bag: bool, topics: Iterable[tuple[str, str]]) -> None:
+        from .bagio import BagWriter
         from .csvio import DetectionWriter, TrackWriter
 
         self.out_dir = out_dir
@@ -675,22 +680,27 @@ class _Outputs:
             "tracks": out_dir / "tracks.csv",
             "report": out_dir / "report.json",
         }
-        self.detections = DetectionWriter(self.files["detections"])
-        self.tracks = TrackWriter(self.files["tracks"])
         self.bag = None
-        self._closers: list[Callable[[], None]] = [self.detections.close, self.tracks.close]
+        self._closers: list[Callable[[], None]] = []
         if write_bag:
-            from .bagio import BagWriter
-
             path = out_dir / "bag"
             if path.exists():
-                _remove_bag(path)
+                _remove_bag(path)  # before anything is opened: a refusal leaves nothing behind
             self.files["bag"] = path
-            self.bag = BagWriter(path)
-            self.bag.open()
-            self._closers.append(self.bag.close)
-            for topic, msgtype in topics:
-                self.bag.add_topic(topic, msgtype)
+        try:
+            self.detections = DetectionWriter(self.files["detections"])
+            self._closers.append(self.detections.close)
+            self.tracks = TrackWriter(self.files["tracks"])
+            self._closers.append(self.tracks.close)
+            if write_bag:
+                self.bag = BagWriter(self.files["bag"])
+                self.bag.open()
+                self._closers.append(self.bag.close)
+                for topic, msgtype in topics:
+                    self.bag.add_topic(topic, msgtype)
+        except BaseException:
+            self.close()
+            raise
 
     def write(self, topic: str, msg: Any, stamp: float) -> None:
         if self.bag is not None:

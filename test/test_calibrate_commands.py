@@ -1,0 +1,112 @@
+"""``uav-camera-array calibrate intrinsics|extrinsics|selfcal``: files in, calib/ files and
+reports out, one-line refusals of bad input."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uav_camera_array.calibration.io import load_extrinsics, save_camera_info
+from uav_camera_array.cli import main
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_calibration_extrinsics import runway_cameras, runway_points  # noqa: E402
+
+
+def write_survey(tmp_path: Path, cams, control, noise=0.2):
+    rng = np.random.default_rng(0)
+    calib = tmp_path / "calib"
+    for c in cams.values():
+        save_camera_info(calib / f"{c.name}.yaml", c.intrinsics)
+    (tmp_path / "points.csv").write_text(
+        "name,x,y,z\n"
+        + "".join(f"{n},{x},{y},{z}\n" for n, (x, y, z) in zip(control.names, control.xyz))
+    )
+    rows = []
+    for c in cams.values():
+        uv = c.project(control.xyz) + rng.normal(0, noise, (len(control.names), 2))
+        rows += [f"{c.name},{n},{u},{v}\n" for n, (u, v) in zip(control.names, uv)]
+    (tmp_path / "pixels.csv").write_text("camera,name,u,v\n" + "".join(rows))
+    return calib
+
+
+def test_extrinsics_from_a_pixel_csv_writes_poses_and_the_table_6_report(tmp_path, capsys):
+    cams, control = runway_cameras(), runway_points()
+    calib = write_survey(tmp_path, cams, control)
+    rc = main(["calibrate", "extrinsics", "--points", str(tmp_path / "points.csv"),
+               "--pixels", str(tmp_path / "pixels.csv"), "--calib", str(calib)])  # fmt: skip
+    assert rc == 0
+    _, poses = load_extrinsics(calib / "extrinsics.yaml")
+    report = json.loads((calib / "extrinsics_report.json").read_text())
+    for name, cam in cams.items():
+        sigma = np.array(report["cameras"][name]["position_sigma_m"])
+        assert np.all(np.abs(poses[name].position - cam.center) < 4 * sigma)
+    assert set(report["leave_one_out"]) == set(control.names)
+    out = capsys.readouterr().out
+    assert "leave-one-out" in out and all(n in out for n in control.names)
+
+
+def render_lamps(cam, xyz, seed=0) -> np.ndarray:
+    """A dark NIR frame with a Gaussian spot (sigma 1.5 px) at each lamp's projection."""
+    rng = np.random.default_rng(seed)
+    h, w = cam.intrinsics.height, cam.intrinsics.width
+    img = rng.normal(10.0, 2.0, (h, w))
+    yy, xx = np.mgrid[0:h, 0:w]
+    for u, v in cam.project(xyz):
+        x0, y0 = int(round(u)), int(round(v))
+        sl = (slice(max(y0 - 8, 0), y0 + 9), slice(max(x0 - 8, 0), x0 + 9))
+        img[sl] += 200.0 * np.exp(-((xx[sl] - u) ** 2 + (yy[sl] - v) ** 2) / (2 * 1.5**2))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_extrinsics_finds_lamps_in_images_and_names_them_through_rough_poses(tmp_path, capsys):
+    # the narrow lens only: through the fisheye the far lamps are a few pixels apart
+    cams, control = {"left": runway_cameras()["left"]}, runway_points()
+    calib = write_survey(tmp_path, cams, control)
+    rough = {n: c.pose.perturbed([0.002, 0.001, -0.002, 0.3, 0.2, -0.1]) for n, c in cams.items()}
+    from uav_camera_array.calibration.io import save_extrinsics
+
+    save_extrinsics(tmp_path / "rough.yaml", rough)
+    args = []
+    for name, cam in cams.items():
+        cv2.imwrite(str(tmp_path / f"{name}.png"), render_lamps(cam, control.xyz))
+        args += ["--image", f"{name}={tmp_path / f'{name}.png'}"]
+    out_dir = tmp_path / "out"
+    rc = main(["calibrate", "extrinsics", "--points", str(tmp_path / "points.csv"), *args,
+               "--initial", str(tmp_path / "rough.yaml"), "--calib", str(calib), "-o", str(out_dir)])  # fmt: skip
+    assert rc == 0
+    report = json.loads((out_dir / "extrinsics_report.json").read_text())
+    _, poses = load_extrinsics(out_dir / "extrinsics.yaml")
+    for name, cam in cams.items():
+        assert len(report["cameras"][name]["points"]) == len(control.names)
+        # spot centroids on a 2-sigma-noise frame are good to ~0.05 px
+        assert report["cameras"][name]["rms_px"] < 0.2
+        assert np.linalg.norm(poses[name].position - cam.center) < 0.5
+
+
+def test_extrinsics_names_a_camera_without_intrinsics_and_writes_the_others(tmp_path, capsys):
+    cams, control = runway_cameras(), runway_points()
+    calib = write_survey(tmp_path, cams, control)
+    (calib / "right.yaml").unlink()
+    rc = main(["calibrate", "extrinsics", "--points", str(tmp_path / "points.csv"),
+               "--pixels", str(tmp_path / "pixels.csv"), "--calib", str(calib)])  # fmt: skip
+    assert rc == 1
+    _, poses = load_extrinsics(calib / "extrinsics.yaml")
+    assert list(poses) == ["left"]
+    err = capsys.readouterr().err
+    assert "not placed: right: no intrinsics file" in err
+
+
+def test_extrinsics_refuses_a_bad_points_file_in_one_line(tmp_path, capsys):
+    cams, control = runway_cameras(), runway_points()
+    calib = write_survey(tmp_path, cams, control)
+    (tmp_path / "points.csv").write_text("name,x,y\n")
+    rc = main(["calibrate", "extrinsics", "--points", str(tmp_path / "points.csv"),
+               "--pixels", str(tmp_path / "pixels.csv"), "--calib", str(calib)])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing column 'z'" in err[0]

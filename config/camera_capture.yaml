@@ -7,7 +7,7 @@ camera_capture:
     #   /dev/video0 or v4l2:0        V4L2 device through OpenCV (settings below)
     #   video:/path/file.mkv          a video file at its own frame rate
     #   images:/path/folder           an image folder (file names as stamps, or folder_fps)
-    #   sim or sim:/path/scenario.yaml   the simulator (default: config/scenarios/default.yaml)
+    #   sim or sim:/path/scenario.yaml   the simulator (default: config/scenarios/demo.yaml)
     sources: ["sim"]
     # V4L2 settings, set on open and read back (mismatches are reported on /diagnostics).
     pixel_format: "GREY"            # GREY (mono8), Y16 (mono16), YUYV (luma kept), MJPG

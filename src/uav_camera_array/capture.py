@@ -605,14 +605,17 @@ def _as_float(text: str) -> float | None:
 
 
 def default_scenario() -> Path:
-    """The package's default simulator scenario (``config/scenarios/default.yaml``, or the
-    first scenario there). Raises :class:`CaptureError` when the package has none."""
+    """The package's default simulator scenario: ``config/scenarios/default.yaml``, else
+    ``demo.yaml`` (the bundled sample flight), else the first there.
+
+    Raises :class:`CaptureError` when the package has none.
+    """
     from .pipeline import find_data
 
     folder = find_data("config", "scenarios")
     if folder is not None:
-        preferred = folder / "default.yaml"
-        found = [preferred] if preferred.is_file() else sorted(folder.glob("*.yaml"))
+        preferred = [folder / "default.yaml", folder / "demo.yaml"]
+        found = [p for p in preferred if p.is_file()] or sorted(folder.glob("*.yaml"))
         if found:
             return found[0]
     raise CaptureError("sim: the package has no config/scenarios/*.yaml; name one (sim:FILE.yaml)")

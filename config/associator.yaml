@@ -9,7 +9,7 @@ associator:
       #                2D tracklets between its bracketing frames (no sync error)
       #   nearest:     each camera's frame nearest the reference exposure, within tolerance
       mode: "interpolate"
-      tolerance: 0.012              # s; a frame this close joins a set as it is
+      tolerance: 0.003              # s; a frame this close joins a set as it is (nearest: ~half a frame)
       max_latency: 0.1              # s (in stamps); a set goes out without a camera this late
       reference_camera: ""          # whose exposures stamp the sets; "" = first live camera
       max_interpolation_gap: 0.05   # s; longest gap between two frames to interpolate across

@@ -67,8 +67,9 @@ class FrameSetParams:
         choices=SYNC_MODES,
     )
     tolerance: float = param(
-        0.012,
-        "largest stamp difference (s) at which a frame joins a set without interpolation",
+        0.003,
+        "largest stamp difference (s) at which a frame joins a set as it is (nearest mode: "
+        "about half the slowest frame interval; interpolate mode: only where no interpolation is possible)",
         min=0.0,
     )
     max_latency: float = param(

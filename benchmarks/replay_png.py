@@ -64,13 +64,28 @@ def main() -> int:
     parser.add_argument("--height", type=int, default=1024)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--keep", type=Path, default=None, help="generate into / reuse this folder")
+    parser.add_argument(
+        "--sparse",
+        action="store_true",
+        help="encode as the simulator does (run-length deflate, no row filter) instead of "
+        "image_transport's default PNG settings",
+    )
     args = parser.parse_args()
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench_png_"))
     try:
         root.mkdir(parents=True, exist_ok=True)
         if not (root / "bag" / "metadata.yaml").exists():
             t = time.perf_counter()
-            make_bag(root, args.seconds, compressed=True, width=args.width, height=args.height)
+            from uav_camera_array.messages import PNG_SPARSE
+
+            make_bag(
+                root,
+                args.seconds,
+                compressed=True,
+                width=args.width,
+                height=args.height,
+                png_params=PNG_SPARSE if args.sparse else (),
+            )
             print(
                 f"generated a PNG bag ({len(CAMERAS)} x {args.width}x{args.height} @ {FPS:g} fps, "
                 f"{args.seconds:g} s) in {time.perf_counter() - t:.1f} s"

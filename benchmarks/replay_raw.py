@@ -37,7 +37,6 @@ T0 = 1_700_000_000.0  # a realistic ROS time (s) for the first exposure
 def make_rig(width: int = WIDTH, height: int = HEIGHT, cameras=CAMERAS):
     """Four pinhole cameras on the corners of a 60 m square, looking at a point 25 m up."""
     from uav_camera_array.calibration.io import Rig
-
     from uav_camera_array.camera import Camera, Intrinsics, Pose
 
     f = 0.9 * width  # ~70 deg horizontal field of view
@@ -85,12 +84,15 @@ def make_bag(
     height: int = HEIGHT,
     fps: float = FPS,
     seed: int = 1,
+    png_params: tuple[int, ...] = (),
 ) -> tuple[Path, Path, int]:
-    """Write ``root/bag`` and ``root/calib``; returns (bag, calib, number of image frames)."""
-    from uav_camera_array.calibration.io import save_rig
+    """Write ``root/bag`` and ``root/calib``; returns (bag, calib, number of image frames).
 
+    ``png_params``: extra cv2 PNG settings for compressed bags (e.g. messages.PNG_SPARSE).
+    """
     from uav_camera_array import messages
     from uav_camera_array.bagio import BagWriter
+    from uav_camera_array.calibration.io import save_rig
     from uav_camera_array.types import TrackEstimate, TrackSet
 
     rig = make_rig(width, height)
@@ -128,7 +130,9 @@ def make_bag(
                 uv = rig[name].project(truth[k])
                 img = render(backgrounds[(k + i) % len(backgrounds)], uv)
                 if compressed:
-                    msg = messages.compressed_image_to_msg(img, cam_stamp, f"{name}_optical", types)
+                    msg = messages.compressed_image_to_msg(
+                        img, cam_stamp, f"{name}_optical", types, png_params=png_params
+                    )
                 else:
                     msg = messages.image_to_msg(img, cam_stamp, f"{name}_optical", types)
                 writer.write(f"/{name}{suffix}", msg, cam_stamp)

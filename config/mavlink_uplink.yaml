@@ -14,10 +14,11 @@
 mavlink_uplink:
   ros__parameters:
     link:
-      # pymavlink connection: udpout:HOST:PORT (we send first; PX4 SITL listens on 14540
-      # for onboard links), udpin:HOST:PORT (we listen), tcp:HOST:PORT, or a serial
-      # device /dev/ttyUSB0 or /dev/ttyUSB0,921600.
-      connection: "udpout:127.0.0.1:14540"
+      # pymavlink connection: udpin:HOST:PORT (we listen; PX4 SITL's onboard MAVLink
+      # instance sends to 14540 and listens on 14580), udpout:HOST:PORT (we send first),
+      # tcp:HOST:PORT (ArduPilot SITL: tcp:127.0.0.1:5762), or a serial device
+      # /dev/ttyUSB0 or /dev/ttyUSB0,921600 (TELEM2 of a flight controller).
+      connection: "udpin:127.0.0.1:14540"
       baud: 921600                  # serial baud rate when the connection string has none
       source_system: 1              # our system id: a companion computer uses the vehicle's
       source_component: 197         # MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY

@@ -60,7 +60,7 @@ class LinkParams:
     """How to reach the autopilot and when to give up on a silent one."""
 
     connection: str = param(
-        "udpout:127.0.0.1:14540",
+        "udpin:127.0.0.1:14540",
         "pymavlink connection string: udpout:HOST:PORT (we send first), udpin:HOST:PORT "
         "(we listen), tcp:HOST:PORT, or a serial device /dev/ttyUSB0[,BAUD]",
     )

@@ -1,0 +1,186 @@
+"""Speed and accuracy of the IR spot detector (issue 3 targets), as ratios measured in this run.
+
+Speed, on 2048x2048 mono8 NIR frames with 1-20 spots:
+  - full-frame detection vs one cv2.threshold pass over the same frame (target <= 5x);
+  - vs the obvious threshold + connectedComponentsWithStats baseline (target >= 10x faster);
+  - ROI mode (predicted positions given) vs full frame (target >= 10x faster).
+Accuracy, on pixel-integrated Gaussian spots (PSF sigma 0.8-3 px, random sub-pixel
+centres, peak SNR 20): per-axis RMS error and bias of each centroid method beside the
+binary-blob moment centroid (targets RMS <= 0.05 px, |bias| <= 0.01 px); recall at
+peak SNR 10 (target >= 99.5 %); false spots per frame of pure sensor noise (<= 0.01).
+
+Run: python benchmarks/detection_spot.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
+
+from render_helpers import add_spots, match, noise_frame, quantise, random_centres  # noqa: E402
+
+from uav_camera_array.detection.spot import SpotDetector, SpotParams  # noqa: E402
+
+SHAPE = (2048, 2048)
+BACKGROUND, NOISE = 20.0, 2.0
+
+
+def timed(fns, frames, repeat: int) -> list[float]:
+    """Median over frames of the best-of-``repeat`` wall time of each fn(frame), seconds.
+
+    Like a camera stream, each function runs over the whole sequence of distinct
+    frames in turn (so no frame is still in the CPU caches from its previous
+    call); the functions alternate sequence by sequence, so load from other
+    processes on the machine hits all of them alike and the ratios stay
+    meaningful.
+    """
+    best = np.full((len(fns), len(frames)), np.inf)
+    for fn in fns:
+        fn(frames[0])
+    for _ in range(repeat):
+        for i, fn in enumerate(fns):
+            for j, f in enumerate(frames):
+                t0 = time.perf_counter()
+                fn(f)
+                best[i, j] = min(best[i, j], time.perf_counter() - t0)
+    return [float(np.median(b)) for b in best]
+
+
+def nir_frames(rng: np.random.Generator, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    frames, truth = [], []
+    for i in range(n):
+        k = 1 + (i * 19) // max(n - 1, 1)
+        c = random_centres(rng, k, SHAPE, 20, 40)
+        fr = noise_frame(rng, SHAPE, BACKGROUND, NOISE)
+        add_spots(fr, c, rng.uniform(0.8, 3.0, k), NOISE * rng.uniform(20, 100, k))
+        frames.append(quantise(fr))
+        truth.append(c)
+    return frames, truth
+
+
+def speed(rng: np.random.Generator, n_frames: int, repeat: int) -> None:
+    frames, truth = nir_frames(rng, n_frames)
+    level = int(BACKGROUND + 4 * NOISE)
+
+    out = np.empty(SHAPE, np.uint8)
+
+    def threshold_only(f):
+        # Into a reused buffer, as the detector does: the floor is the pass, not page faults.
+        return cv2.threshold(f, level, 255, cv2.THRESH_BINARY, dst=out)
+
+    def baseline(f):
+        _, b = cv2.threshold(f, level, 255, cv2.THRESH_BINARY)
+        return cv2.connectedComponentsWithStats(b, connectivity=8)
+
+    det = SpotDetector()
+    t_thr, t_base, t_full = timed([threshold_only, baseline, det._detect_full], frames, repeat)
+    found = [det.detect(f) for f in frames]
+    recall = np.mean([np.mean(match(d.uv, c, 1.5)[0] >= 0) for d, c in zip(found, truth)])
+
+    # ROI mode: positions predicted with 1 px error; each frame's full-frame time
+    # is measured interleaved with its ROI time.
+    roi = SpotDetector(SpotParams(full_frame_interval=10**6))
+    # Predictions 1 px off the truth; the detector keeps the background model of
+    # its last full-frame search (the same scene).
+    preds = {id(f): c + rng.normal(0, 1.0, c.shape) for f, c in zip(frames, truth)}
+
+    def roi_detect(img):
+        return roi.detect(img, preds[id(img)])
+
+    roi.detect(frames[0])
+    t_roi_full, t_roi = timed([roi._detect_full, roi_detect], frames, repeat)
+    assert not roi.last_full_frame
+    ratio_roi = t_roi_full / t_roi
+    print(
+        f"speed: {n_frames} frames 2048x2048 mono8, 1-20 spots (PSF sigma 0.8-3, peak SNR 20-100), recall {recall:.3f}"
+    )
+    print(f"  cv2.threshold pass           {t_thr * 1e3:8.3f} ms")
+    print(f"  threshold + CC-with-stats    {t_base * 1e3:8.3f} ms")
+    print(
+        f"  spot detector, full frame    {t_full * 1e3:8.3f} ms  = {t_full / t_thr:5.2f}x threshold (target <= 5)"
+        f", {t_base / t_full:5.1f}x faster than CC baseline (target >= 10)"
+    )
+    print(
+        f"  spot detector, ROI mode      {t_roi * 1e3:8.3f} ms  = {ratio_roi:5.1f}x faster than full frame"
+        f" ({t_roi_full * 1e3:.3f} ms in the same sequence; target >= 10)"
+    )
+
+
+def accuracy(rng: np.random.Generator, n_frames: int) -> None:
+    shape = (512, 512)
+    print(
+        f"accuracy: mono16 background 1000, noise sigma 10, peak SNR 20, {n_frames} frames x 30 spots per PSF width"
+    )
+    print("  PSF sigma  method      n    RMS x   RMS y   bias x   bias y   (px)")
+    for s in (0.8, 1.2, 2.0, 3.0):
+        frames, truths = [], []
+        for _ in range(n_frames):
+            c = random_centres(rng, 30, shape, 20, 30)
+            fr = noise_frame(rng, shape, 1000.0, 10.0)
+            add_spots(fr, c, s, 200.0)
+            frames.append(quantise(fr, np.uint16))
+            truths.append(c)
+        for method in ("gaussian", "threshold", "moment"):
+            det = SpotDetector(SpotParams(centroid=method))
+            errs = []
+            for f, c in zip(frames, truths):
+                d = det.detect(f)
+                idx, _ = match(d.uv, c, 2.0)
+                ok = idx >= 0
+                errs.append(d.uv[idx[ok]] - c[ok])
+            e = np.concatenate(errs)
+            rms = np.sqrt((e**2).mean(axis=0))
+            bias = e.mean(axis=0)
+            print(
+                f"  {s:9.1f}  {method:9s} {len(e):5d}  {rms[0]:6.4f}  {rms[1]:6.4f}  {bias[0]:+7.4f}  {bias[1]:+7.4f}"
+            )
+
+
+def recall_and_false_alarms(rng: np.random.Generator, n_frames: int) -> None:
+    det = SpotDetector()
+    hits = total = fa = 0
+    for _ in range(n_frames):
+        shape = (1024, 1024)
+        k = 40
+        c = random_centres(rng, k, shape, 20, 30)
+        fr = noise_frame(rng, shape, BACKGROUND, NOISE)
+        add_spots(fr, c, rng.uniform(0.8, 3.0, k), 10.0 * NOISE)
+        d = det.detect(quantise(fr))
+        idx, extra = match(d.uv, c, 2.0)
+        hits += int((idx >= 0).sum())
+        total += k
+        fa += int(extra.sum())
+    print(
+        f"recall at peak SNR 10 (PSF sigma 0.8-3, mono8 noise 2 DN): {hits}/{total} = {hits / total:.4f}"
+        f" (target >= 0.995); false spots among them: {fa}"
+    )
+    n_noise = max(n_frames // 2, 5)
+    false = 0
+    for _ in range(n_noise):
+        false += len(det.detect(quantise(noise_frame(rng, SHAPE, BACKGROUND, NOISE))))
+    print(
+        f"pure sensor noise, {n_noise} frames 2048x2048: {false} false spots = {false / n_noise:.4f}/frame (target <= 0.01)"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer frames")
+    args = ap.parse_args()
+    rng = np.random.default_rng(2026)
+    q = args.quick
+    print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads")
+    speed(rng, 6 if q else 20, 5 if q else 20)
+    accuracy(rng, 4 if q else 12)
+    recall_and_false_alarms(rng, 10 if q else 40)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,631 @@
+"""IR marker spots: threshold, cluster, sub-pixel centre (Yang et al. 2016, NIR landing, 2.3).
+
+A UAV carrying an 808/850 nm lamp, seen through a band-pass filter, is a small
+bright spot on a dark, noisy frame. The detector:
+
+1. estimates the background level per tile and the noise sigma from a sparse
+   sample of the frame (a few thousand pixels: the frame itself is read once,
+   by the threshold);
+2. thresholds the frame once at full resolution (fixed level, or adaptive:
+   ``threshold_sigma`` sigma above the local background) and lists the few
+   foreground pixels (``cv2.findNonZero``): everything after that works on a
+   sparse point set, never on the full frame again;
+3. clusters foreground pixels closer than the clustering window J into one
+   candidate (eq. 4) and drops isolated pixels (the effect a morphological
+   opening has on a sparse foreground: hot pixels), clusters outside the area
+   limits and too elongated ones (smear, lines);
+4. refines each candidate to sub-pixel accuracy in a window of half-size T1
+   around its brightest pixel, after subtracting the background measured on the
+   window's border: ``centroid: gaussian`` (default) iterates an
+   intensity-weighted centroid with a Gaussian weight matched to the spot's
+   width, which reaches the Cramer-Rao bound of a Gaussian spot in white noise
+   and is immune to a residual background offset; ``centroid: threshold`` is the
+   paper's bilinear-interpolated, T0-thresholded centroid (eqs. 1-3);
+   ``centroid: moment`` the binary-blob centroid, kept as the baseline;
+5. accepts a candidate only if its peak stands ``peak_sigma`` sigma above the
+   background, which sets the false-alarm rate on pure sensor noise.
+
+ROI mode: given predicted pixel positions (the tracker's, reprojected), only
+windows around them are searched, with a full-frame search every
+``full_frame_interval`` frames and whenever a predicted target is not found.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..config import param
+from ..types import Detections
+from .frames import DetectionError, FrameSanitizer
+
+log = logging.getLogger(__name__)
+
+# The variance kept by a +-3.5 sigma clip of a Gaussian.
+_CLIP = 3.5
+_CLIP_VAR_KEPT = 0.99389  # 1 - 2c phi(c) / (2 Phi(c) - 1) at c = 3.5
+
+
+@dataclass(frozen=True)
+class SpotParams:
+    """Settings of :class:`SpotDetector` (ROS parameters ``spot.*`` of node ``detector``)."""
+
+    threshold: float = param(
+        0.0,
+        "fixed foreground threshold, DN above zero; 0 = adaptive (local background + threshold_sigma * noise sigma)",
+        min=0.0,
+    )
+    threshold_sigma: float = param(
+        4.0,
+        "adaptive threshold k: foreground pixels are k noise sigma above the local background",
+        min=1.0,
+    )
+    peak_sigma: float = param(
+        6.0,
+        "a candidate's brightest pixel must be this many noise sigma above its background "
+        "(6 gives < 0.01 false spots per 4-Mpx frame of pure Gaussian noise)",
+        min=0.0,
+    )
+    background_tile: int = param(
+        256, "side of the tiles the local background level is estimated on, px", min=16
+    )
+    background_step: int = param(
+        32,
+        "sampling step of the background / noise estimate, px (every step-th pixel of every step-th row)",
+        min=1,
+    )
+    min_noise: float = param(
+        0.5, "floor of the estimated noise sigma, DN (a noiseless synthetic frame)", min=0.0
+    )
+    cluster_window: float = param(
+        3.0,
+        "J of eq. 4: foreground pixels closer than this are one candidate, px",
+        min=1.0,
+        max=64.0,
+    )
+    min_area: int = param(
+        2, "fewest foreground pixels in a candidate (1 keeps isolated hot pixels)", min=1
+    )
+    max_area: int = param(
+        5000, "most foreground pixels in a candidate (larger: glint, sun), px", min=1
+    )
+    max_elongation: float = param(
+        6.0,
+        "largest ratio of the principal axes of a candidate's pixels (rejects smear and lines)",
+        min=1.0,
+    )
+    centroid: str = param(
+        "gaussian",
+        "sub-pixel centre: gaussian (matched iterated weighted centroid), threshold (eqs. 1-3), moment (binary blob)",
+        choices=("gaussian", "threshold", "moment"),
+    )
+    window: int = param(
+        8, "T1 of eq. 3: half-size of the centroid window around the peak, px", min=1, max=32
+    )
+    centroid_threshold_sigma: float = param(
+        2.0, "T0 of eq. 3 for centroid: threshold, in noise sigma above the background", min=0.0
+    )
+    upsample: int = param(
+        4, "bilinear interpolation factor of eq. 1 for centroid: threshold", min=1, max=16
+    )
+    psf_sigma: float = param(
+        0.0,
+        "spot width sigma for the Gaussian weight, px; 0 = estimate it per spot",
+        min=0.0,
+        max=10.0,
+    )
+    max_spots: int = param(64, "report at most this many spots per frame (the brightest)", min=1)
+    roi_radius: int = param(
+        12, "ROI mode: half-size of the search square around a predicted position, px", min=1
+    )
+    full_frame_interval: int = param(
+        30, "ROI mode: search the full frame every this many frames (new targets appear)", min=1
+    )
+
+    def __post_init__(self) -> None:
+        if self.min_area > self.max_area:
+            raise ValueError(f"min_area {self.min_area} exceeds max_area {self.max_area}")
+        if self.background_step > self.background_tile:
+            raise ValueError(
+                f"background_step {self.background_step} exceeds background_tile {self.background_tile}"
+            )
+
+
+@dataclass(frozen=True)
+class Background:
+    """Local background level per tile (DN), tile side (px) and the frame's noise sigma (DN)."""
+
+    level: np.ndarray  # (tiles_y, tiles_x) float
+    tile: int
+    sigma: float
+
+    def at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Background level at integer pixel positions."""
+        ty = np.minimum(y // self.tile, self.level.shape[0] - 1)
+        tx = np.minimum(x // self.tile, self.level.shape[1] - 1)
+        return self.level[ty, tx]
+
+
+def estimate_background(
+    image: np.ndarray, tile: int, step: int, min_noise: float = 0.0
+) -> Background:
+    """Robust per-tile background and global noise sigma from a sparse pixel sample.
+
+    Every ``step``-th pixel of every ``step``-th row is sampled (for 2048x2048 and
+    step 32: 4096 pixels), so the cost does not grow with the frame. Spots and
+    glints cover few samples and are rejected by a median / quantile-spread
+    start and a +-3.5 sigma clip; the clipped mean per tile is an unbiased, non-integer level
+    even for mono8 data, which matters because the false-alarm rate depends on
+    the distance from background to threshold in sigma.
+    """
+    ts = max(1, tile // step)
+    s = image[step // 2 :: step, step // 2 :: step].astype(np.float32)
+    sh, sw = s.shape
+    ty, tx = -(-sh // ts), -(-sw // ts)
+    if ty * ts != sh or tx * ts != sw:
+        s = np.pad(s, ((0, ty * ts - sh), (0, tx * ts - sw)), mode="edge")
+    blocks = np.sort(
+        s.reshape(ty, ts, tx, ts).transpose(0, 2, 1, 3).reshape(ty, tx, ts * ts), axis=2
+    )
+    n = blocks.shape[2]
+    med = blocks[:, :, n // 2]
+    # Start: the median over tiles of each tile's 16-84 % spread (robust to a few bright tiles).
+    spread = 0.5 * (blocks[:, :, (84 * n) // 100] - blocks[:, :, (16 * n) // 100])
+    # Integer data with little noise can give a spread of 0; the clip then starts from 1 DN.
+    sigma = max(float(np.median(spread)), 1.0, min_noise)
+    keep = np.abs(blocks - med[:, :, None]) < _CLIP * sigma
+    cnt = keep.sum(axis=2)
+    mean = np.where(cnt > 0, (blocks * keep).sum(axis=2) / np.maximum(cnt, 1), med)
+    r = (blocks - mean[:, :, None])[keep]
+    var = float(np.dot(r, r) / r.size) if r.size else 0.0
+    sigma = max(float(np.sqrt(var / _CLIP_VAR_KEPT)), min_noise, 1e-6)
+    return Background(level=mean, tile=ts * step, sigma=float(sigma))
+
+
+def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
+    """Single-linkage labels of pixel positions on a grid of cells of side J (eq. 4).
+
+    Pixels closer than J always share a label (they lie in the same or 8-adjacent
+    cells); pixels more than 2*sqrt(2)*J apart never do unless linked through
+    others. Labels are in 0..K-1 but need not all be used (a label is the index
+    of a cluster's first cell). Runs on the sparse foreground only: cost grows
+    with the number of foreground pixels, not the frame size.
+    """
+    if x.size == 0:
+        return np.zeros(0, np.int64)
+    c = int(np.ceil(window))
+    cx = x.astype(np.int64) // c
+    cy = y.astype(np.int64) // c
+    ncx = int(cx.max()) + 2
+    keys = cy * ncx + cx
+    cells, inverse = np.unique(keys, return_inverse=True)
+    n = cells.size
+    if n == 1:
+        return np.zeros(x.size, np.int64)
+    # Half of the 8-neighbourhood is enough for an undirected graph.
+    dx = np.array([1, -1, 0, 1])[:, None]
+    target = cells[None, :] + np.array([0, 1, 1, 1])[:, None] * ncx + dx
+    ccx = (cells % ncx)[None, :] + dx
+    pos = np.minimum(np.searchsorted(cells, target), n - 1)
+    hit = (cells[pos] == target) & (ccx >= 0) & (ccx < ncx)
+    a = np.broadcast_to(np.arange(n), hit.shape)[hit]
+    b = pos[hit]
+    if a.size == 0:
+        return inverse
+    # Min-label propagation along cell adjacencies with pointer jumping: a few
+    # passes for blob-shaped clusters.
+    label = np.arange(n)
+    while True:
+        new = label.copy()
+        np.minimum.at(new, b, label[a])
+        np.minimum.at(new, a, label[b])
+        new = new[new[new]]
+        if np.array_equal(new, label):
+            break
+        label = new
+    return label[inverse]
+
+
+_GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _grid(n: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat offsets (n, n) of an n x n window in a frame ``width`` wide, 0..n-1, and the border mask."""
+    key = (n, width)
+    if key not in _GRIDS:
+        ar = np.arange(n)
+        border = np.ones((n, n), bool)
+        border[1:-1, 1:-1] = False
+        _GRIDS[key] = (ar[:, None] * width + ar[None, :], ar, border)
+    return _GRIDS[key]
+
+
+def _windows(
+    image: np.ndarray, px: np.ndarray, py: np.ndarray, half: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K, n, n) float windows of side n = 2*half+1 around (px, py), shifted inside the image.
+
+    Returns the windows and each window's column / row coordinates relative to
+    its requested centre, (K, n) each (not -half..half where a window was shifted
+    at the border).
+
+    Raises:
+        DetectionError: the window is larger than the frame.
+    """
+    h, w = image.shape
+    n = 2 * half + 1
+    if n > h or n > w:
+        raise DetectionError(
+            f"spot: window {n} px exceeds the {w}x{h} frame (spot.window / spot.roi_radius)"
+        )
+    offsets, ar, _ = _grid(n, w)
+    x0 = np.minimum(np.maximum(px - half, 0), w - n)
+    y0 = np.minimum(np.maximum(py - half, 0), h - n)
+    win = image.ravel().take((y0 * w + x0)[:, None, None] + offsets).astype(np.float64)
+    return win, (x0 - px)[:, None] + ar, (y0 - py)[:, None] + ar
+
+
+def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.ndarray:
+    """Mean of each window's border pixels below the tile level + 3.5 sigma: the background under the spot."""
+    k, n = win.shape[0], win.shape[1]
+    ring = win.reshape(k, -1).take(_border_index(n), axis=1)
+    keep = ring < (level + _CLIP * sigma)[:, None]
+    cnt = keep.sum(axis=1)
+    return np.where(cnt > 0, (ring * keep).sum(axis=1) / np.maximum(cnt, 1), level)
+
+
+def _border_index(n: int) -> np.ndarray:
+    """Flat indices of the border pixels of an n x n window."""
+    return np.flatnonzero(_grid(n, 1)[2])
+
+
+def _gaussian_centroid(
+    g: np.ndarray,
+    ox: np.ndarray,
+    oy: np.ndarray,
+    psf_sigma: float,
+    half: int,
+    s2_start: np.ndarray | None = None,
+    iterations: int = 2,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Iterated Gaussian-weighted centroid of background-subtracted windows ``g``.
+
+    With weight W of width sw centred at c, the weighted centroid of a Gaussian
+    spot of width s at x0 is m = (x0 sw^2 + c s^2) / (s^2 + sw^2); solving for x0
+    gives the update c <- c + (s^2 + sw^2) / sw^2 * (m - c), and the weighted
+    second moment p^2 = s^2 sw^2 / (s^2 + sw^2) (whatever c is) gives s. For a
+    Gaussian spot one step is exact; the next ones re-centre W on the spot, where
+    a constant background residual has no pull and, with sw = s, the noise
+    variance equals the Cramer-Rao bound of a Gaussian spot in white noise
+    (8 pi s^4 sigma^2 / F^2 per axis).
+    ``s2_start``: (K,) first guess of s^2 (default 1.5^2).
+    Returns offsets (dx, dy) from the window centre and the spot width s.
+    """
+    k = g.shape[0]
+    o = np.stack([ox, oy])[:, :, None, :]  # (2, K, 1, n): column and row coordinates
+    basis = np.stack(
+        [np.ones_like(o[:, :, 0]), o[:, :, 0], o[:, :, 0] ** 2], axis=-1
+    )  # (2, K, n, 3)
+    both = np.stack([g, g.transpose(0, 2, 1)])  # for the column and the row profile at once
+    c = np.zeros((2, k, 1, 1))
+    fixed = psf_sigma > 0
+    s_max2 = max(half / 2.5, 0.8) ** 2
+    if fixed:
+        sw2 = np.full((1, k, 1, 1), psf_sigma**2)
+    elif s2_start is not None:
+        sw2 = np.minimum(np.maximum(s2_start, 0.36), s_max2).reshape(1, k, 1, 1)
+    else:
+        sw2 = np.full((1, k, 1, 1), min(2.25, s_max2))
+    total = np.ones((2, k, 1, 1))
+    for _ in range(iterations):
+        w = np.exp((o - c) ** 2 * (-0.5 / sw2))  # (2, K, 1, n): column and row weights
+        # Separable weight: the column profile weighted by the row weights and vice versa.
+        # (einsum, not matmul: matmul hands these tiny products to a threaded BLAS,
+        # whose thread wake-ups cost more than the arithmetic.)
+        w2 = w[:, :, 0, :]
+        prof = np.einsum("aki,akij->akj", w2[::-1], both) * w2
+        mom = np.einsum("akj,akjt->akt", prof, basis)[
+            :, :, None, :
+        ]  # (2, K, 1, 3): sum, first and second moment
+        total = mom[..., :1]
+        m = mom[..., 1:2] / total
+        if fixed:
+            s2 = sw2
+        else:
+            p2 = (mom[..., 2:3] / total - m * m).mean(axis=0, keepdims=True)
+            p2 = np.minimum(np.maximum(p2, 0.05), 0.9 * sw2)
+            s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), 0.16), s_max2)
+        c = np.minimum(np.maximum(c + (s2 + sw2) / sw2 * (m - c), -0.5 * half), 0.5 * half)
+        sw2 = s2
+    bad = ~(total[:, :, 0, 0] > 0).all(axis=0)
+    dx, dy = c[0, :, 0, 0], c[1, :, 0, 0]
+    dx[bad] = np.nan
+    return dx, dy, np.sqrt(sw2[0, :, 0, 0])
+
+
+def _threshold_centroid(
+    g: np.ndarray, ox: np.ndarray, oy: np.ndarray, t0: float, factor: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Yang et al. 2016 eqs. 1-3: bilinear interpolation, then the T0-thresholded weighted centroid.
+
+    Bilinear interpolation (eq. 1) is separable: the window is resampled at
+    ``factor`` points per pixel along each axis; weights are the background-
+    subtracted grey values at or above T0 (eq. 3) over the window of half-size T1.
+    """
+    n = g.shape[1]
+    m = (n - 1) * factor + 1
+    t = np.arange(m) / factor
+    i0 = np.minimum(t.astype(np.int64), n - 2)
+    frac = t - i0
+    interp = np.zeros((m, n))
+    interp[np.arange(m), i0] = 1.0 - frac
+    interp[np.arange(m), i0 + 1] += frac
+    up = np.einsum("ai,kij,bj->kab", interp, g, interp)
+    w = np.where(up >= t0, up, 0.0)
+    ux = ox[:, :1] + t[None, :]
+    uy = oy[:, :1] + t[None, :]
+    total = w.sum(axis=(1, 2))
+    total = np.where(total > 0, total, np.nan)
+    return (w.sum(axis=1) * ux).sum(axis=1) / total, (w.sum(axis=2) * uy).sum(axis=1) / total
+
+
+class SpotDetector:
+    """Bright-spot detector for IR marker frames (mono8 / mono16). One per camera."""
+
+    def __init__(self, params: SpotParams | None = None, name: str = "spot") -> None:
+        self.params = params or SpotParams()
+        self.frames = FrameSanitizer(name)
+        self.background: Background | None = None
+        self._since_full = 0
+        self._binary: np.ndarray | None = None
+        self._flood_warned = False
+        self.last_full_frame = False
+
+    def reset(self) -> None:
+        """Forget the stream: background model, ROI schedule and frame size."""
+        self.frames.reset()
+        self.background = None
+        self._since_full = 0
+
+    def detect(self, image: np.ndarray, predicted_uv: np.ndarray | None = None) -> Detections:
+        """Spots in one frame; with ``predicted_uv`` (M, 2) search only around those positions.
+
+        Raises:
+            DetectionError: the frame is unusable (see :class:`FrameSanitizer`) or
+                smaller than the centroid / ROI window.
+        """
+        img, changed = self.frames(image)
+        if changed:
+            self.background = None
+        p = self.params
+        pred = (
+            None
+            if predicted_uv is None
+            else np.asarray(predicted_uv, dtype=np.float64).reshape(-1, 2)
+        )
+        roi_due = self.background is not None and self._since_full < p.full_frame_interval
+        if pred is not None and roi_due:
+            found, lost = self._detect_roi(img, pred)
+            if not lost:
+                self._since_full += 1
+                self.last_full_frame = False
+                return found
+        self._since_full = 1
+        self.last_full_frame = True
+        return self._detect_full(img)
+
+    # ------------------------------------------------------------------ full frame
+
+    def _detect_full(self, img: np.ndarray) -> Detections:
+        p = self.params
+        bg = estimate_background(img, p.background_tile, p.background_step, p.min_noise)
+        self.background = bg
+        top = 255 if img.dtype == np.uint8 else 65535
+        if p.threshold > 0:
+            level = p.threshold
+            tile_thr = None
+        else:
+            tile_thr = bg.level + p.threshold_sigma * bg.sigma
+            level = float(tile_thr.min())
+        if level >= top:
+            return Detections.empty()
+        # The one full-resolution pass: strictly above an integer level.
+        # The output buffer is reused: a fresh 4 MB array per frame costs page faults.
+        if (
+            self._binary is None
+            or self._binary.shape != img.shape
+            or self._binary.dtype != img.dtype
+        ):
+            self._binary = np.empty_like(img)
+        _, binary = cv2.threshold(
+            img, int(np.floor(level)), top, cv2.THRESH_BINARY, dst=self._binary
+        )
+        nz = cv2.findNonZero(binary)
+        if nz is None:
+            return Detections.empty()
+        xy = nz.reshape(-1, 2)
+        x, y = xy[:, 0], xy[:, 1]
+        val = img[y, x]
+        if tile_thr is not None and tile_thr.max() - level > bg.sigma:
+            # Tiles clearly brighter than the darkest get their own level (local
+            # background); a spread under 1 sigma only lets a few more noise
+            # pixels through, which the peak test removes.
+            keep = val > bg.at(x, y) + p.threshold_sigma * bg.sigma
+            x, y, val = x[keep], y[keep], val[keep]
+        if x.size == 0:
+            return Detections.empty()
+        if x.size > 0.25 * img.size and not self._flood_warned:
+            self._flood_warned = True
+            log.warning(
+                "%s: %.0f%% of the frame is above the spot threshold (spot.threshold / spot.threshold_sigma too low?)",
+                self.frames.name,
+                100.0 * x.size / img.size,
+            )
+        label = cluster_points(x, y, p.cluster_window)
+        area = np.bincount(label)  # 0 for unused labels
+        # Brightest pixel of each cluster in one pass: max of (value, index) packed in an int64.
+        best = np.zeros(area.size, np.int64)
+        np.maximum.at(best, label, (val.astype(np.int64) << 22) | np.arange(x.size))
+        first = best & ((1 << 22) - 1)
+        px, py = x[first].astype(np.int64), y[first].astype(np.int64)
+        ok = (area >= p.min_area) & (area <= p.max_area)
+        if p.threshold <= 0:
+            # Cheap pre-test against the tile background (the final one uses the
+            # window's border); 1 sigma of slack for the difference between the two.
+            ok &= (best >> 22) - bg.at(px, py) >= (p.peak_sigma - 1.0) * bg.sigma
+        if p.max_elongation < np.inf and ok.any():
+            ok &= _elongation(x, y, label, area) <= p.max_elongation
+        if not ok.any():
+            return Detections.empty()
+        idx = np.flatnonzero(ok)
+        if idx.size > 4 * p.max_spots:
+            idx = idx[
+                np.argsort(-val[first[idx]].astype(np.int64), kind="stable")[: 4 * p.max_spots]
+            ]
+        return self._refine(img, px[idx], py[idx], area[idx].astype(np.float64), bg)
+
+    # ------------------------------------------------------------------ ROI
+
+    def _detect_roi(self, img: np.ndarray, pred: np.ndarray) -> tuple[Detections, bool]:
+        """Search windows around predicted positions; ``lost`` if one yields nothing."""
+        p = self.params
+        bg = self.background
+        assert bg is not None
+        h, w = img.shape
+        # NaN predictions compare False: dropped with those outside the frame.
+        inside = ((pred >= -0.5) & (pred < (w - 0.5, h - 0.5))).all(axis=1)
+        c = np.rint(pred[inside]).astype(np.int64)
+        k = c.shape[0]
+        if k == 0:
+            return Detections.empty(), False
+        # One gather per prediction: the search square (half-size r) plus the
+        # centroid window's margin (half), so the centroid window around the peak
+        # is cut from the same block; the frame is read only there.
+        half = p.window
+        r = max(min(p.roi_radius, (min(h, w) - 1) // 2 - half), 0)
+        m = 2 * half + 1
+        nb = 2 * (r + half) + 1
+        if nb > h or nb > w:
+            raise DetectionError(
+                f"{self.frames.name}: ROI window {nb} px exceeds the {w}x{h} frame"
+            )
+        x0 = np.minimum(np.maximum(c[:, 0] - r - half, 0), w - nb)
+        y0 = np.minimum(np.maximum(c[:, 1] - r - half, 0), h - nb)
+        block = img.ravel().take((y0 * w + x0)[:, None, None] + _grid(nb, w)[0])  # (K, nb, nb)
+        search = block[:, half : nb - half, half : nb - half].reshape(k, -1)
+        peak_at = search.argmax(axis=1)
+        peak = search[np.arange(k), peak_at]
+        iy, ix = np.divmod(peak_at, 2 * r + 1)  # top-left of the centroid window in the block
+        px = x0 + ix + half
+        py = y0 + iy + half
+        if p.threshold > 0:
+            thr = np.full(k, float(p.threshold))
+        else:
+            thr = bg.at(px, py) + p.threshold_sigma * bg.sigma
+        if not (peak > thr).all():
+            return Detections.empty(), True
+        area = np.count_nonzero(search > thr[:, None], axis=1).astype(np.float64)
+        keep = np.ones(k, bool)
+        if k > 1:
+            # Two predictions on one target: keep one.
+            key = py * w + px
+            order = np.argsort(key, kind="stable")
+            keep[order[1:]] = key[order[1:]] != key[order[:-1]]
+        win = (
+            block.reshape(k, -1)
+            .take(
+                (iy * nb + ix)[:, None, None]
+                + _grid(m, nb)[0]
+                + np.arange(k)[:, None, None] * (nb * nb)
+            )
+            .astype(np.float64)
+        )
+        ar = np.arange(m) - half
+        off = np.broadcast_to(ar, (k, m))
+        if not keep.all():
+            win, px, py, area, off = win[keep], px[keep], py[keep], area[keep], off[keep]
+        found = self._refine_windows(win, off, off, px, py, area, bg)
+        return found, len(found) < len(px)
+
+    # ------------------------------------------------------------------ sub-pixel
+
+    def _refine(
+        self, img: np.ndarray, px: np.ndarray, py: np.ndarray, area: np.ndarray, bg: Background
+    ) -> Detections:
+        win, ox, oy = _windows(img, px, py, self.params.window)
+        return self._refine_windows(win, ox, oy, px, py, area, bg)
+
+    def _refine_windows(
+        self,
+        win: np.ndarray,
+        ox: np.ndarray,
+        oy: np.ndarray,
+        px: np.ndarray,
+        py: np.ndarray,
+        area: np.ndarray,
+        bg: Background,
+    ) -> Detections:
+        """Background, peak test and sub-pixel centre of candidates with peaks (px, py).
+
+        ``win`` (K, n, n): the frame around each peak; ``ox``/``oy`` (K, n) the
+        windows' column / row coordinates relative to the peak.
+        """
+        p = self.params
+        half = p.window
+        local = _border_background(win, bg.at(px, py), bg.sigma)
+        g = win - local[:, None, None]
+        k = g.shape[0]
+        cy = -oy[:, 0]
+        cx = -ox[:, 0]
+        peak = g[np.arange(k), cy, cx]
+        if p.threshold > 0:
+            ok = win[np.arange(k), cy, cx] > p.threshold
+        else:
+            ok = peak >= p.peak_sigma * bg.sigma
+        if p.centroid == "gaussian":
+            # Start the weight width at the spot's: pixels above half maximum
+            # cover pi * 2 ln 2 * s^2 of a Gaussian spot.
+            n_half = np.count_nonzero(g > 0.5 * peak[:, None, None], axis=(1, 2))
+            dx, dy, _ = _gaussian_centroid(g, ox, oy, p.psf_sigma, half, s2_start=n_half / 4.355)
+        elif p.centroid == "threshold":
+            dx, dy = _threshold_centroid(
+                g, ox, oy, p.centroid_threshold_sigma * bg.sigma, p.upsample
+            )
+        else:
+            fg_thr = (
+                (p.threshold - local)
+                if p.threshold > 0
+                else np.full(k, p.threshold_sigma * bg.sigma)
+            )
+            b = g > fg_thr[:, None, None]
+            nb = np.maximum(b.sum(axis=(1, 2)), 1)
+            dx = (b.sum(axis=1) * ox).sum(axis=1) / nb
+            dy = (b.sum(axis=2) * oy).sum(axis=1) / nb
+        ok &= np.isfinite(dx) & np.isfinite(dy)
+        flux = g.sum(axis=(1, 2))
+        idx = np.flatnonzero(ok)
+        if idx.size > p.max_spots:
+            idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]
+        uv = np.column_stack([px[idx] + dx[idx], py[idx] + dy[idx]])
+        return Detections(uv, area[idx], flux[idx])
+
+
+def _elongation(x: np.ndarray, y: np.ndarray, label: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Ratio of principal-axis lengths of each cluster's pixel set (1 for a disc)."""
+    n = np.maximum(area, 1).astype(np.float64)
+    xf = x.astype(np.float64)
+    yf = y.astype(np.float64)
+    mx = np.bincount(label, xf, minlength=area.size) / n
+    my = np.bincount(label, yf, minlength=area.size) / n
+    dx = xf - mx[label]
+    dy = yf - my[label]
+    # +1/12: a pixel is a unit square, not a point (a single pixel is round).
+    sxx = np.bincount(label, dx * dx, minlength=area.size) / n + 1.0 / 12.0
+    syy = np.bincount(label, dy * dy, minlength=area.size) / n + 1.0 / 12.0
+    sxy = np.bincount(label, dx * dy, minlength=area.size) / n
+    tr = 0.5 * (sxx + syy)
+    det = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+    return np.sqrt((tr + det) / np.maximum(tr - det, 1e-12))

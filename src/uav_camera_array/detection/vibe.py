@@ -1,0 +1,352 @@
+"""ViBe background subtraction for unmarked UAVs against the sky (fisheye anti-UAV paper, 3.2, 4.2).
+
+ViBe as published by Barnich and Van Droogenbroeck (IEEE TIP 2011): each pixel
+keeps N samples of past values; a pixel is background when at least #min
+samples lie within radius R of its value. The model starts from one frame
+(each sample a random neighbour's value) and is updated conservatively: a
+background pixel, with probability 1/phi, replaces one of its own samples chosen
+at random and, independently with probability 1/phi, one random sample of a
+random 8-neighbour (spatial propagation, which absorbs ghosts and slow drift).
+
+Vectorised: classification loops over the N samples only (three OpenCV calls on
+the whole frame per sample); the random updates draw ``H*W/phi`` pixel indices
+per frame (sampling with replacement, the vectorised equivalent of a Bernoulli
+trial per pixel) from a seeded ``numpy.random.Generator``, so runs repeat
+exactly.
+
+After ViBe, as in the paper's 4.2, a morphological closing and a regional
+merge join the pieces spinning propellers split a UAV into: foreground pixels
+closer than ``merge_distance`` form one target (the same clustering as the
+paper's eq. 2, shared with the spot detector); the detection is the centroid
+of the target's foreground pixels.
+
+A sudden global illumination change (a cloud over the sun) would turn the
+whole frame into foreground. It is detected by the jump of the frame's median
+level and answered by scaling the model by the brightness ratio; if most of the
+frame is still foreground afterwards the model is re-initialised from the
+frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..config import param
+from ..types import Detections
+from .frames import FrameSanitizer
+from .spot import cluster_points
+
+log = logging.getLogger(__name__)
+
+_NEIGHBOURS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])
+
+
+@dataclass(frozen=True)
+class VibeParams:
+    """Settings of :class:`VibeDetector` (ROS parameters ``vibe.*`` of node ``detector``)."""
+
+    samples: int = param(20, "N: background samples kept per pixel", min=2, max=64)
+    radius: int = param(
+        20, "R: a sample matches when within this many grey levels of the pixel", min=1, max=255
+    )
+    min_matches: int = param(2, "#min: matching samples that make a pixel background", min=1)
+    subsampling: int = param(
+        16, "phi: a background pixel updates its model with probability 1/phi", min=1
+    )
+    seed: int = param(0, "seed of the random generator (runs repeat exactly)", min=0)
+    close_size: int = param(
+        3,
+        "morphological closing kernel (px, elliptic) joining propeller pieces; 0 or 1 = off",
+        min=0,
+        max=31,
+    )
+    open_size: int = param(
+        0, "morphological opening kernel (px) removing speckle; 0 or 1 = off", min=0, max=31
+    )
+    merge_distance: float = param(
+        8.0,
+        "regional merging: foreground pixels closer than this are one target, px",
+        min=1.0,
+        max=200.0,
+    )
+    min_area: int = param(6, "fewest foreground pixels of a target after merging", min=1)
+    min_piece_area: int = param(
+        4,
+        "a target must contain an 8-connected piece of at least this many pixels (rejects scattered pixels)",
+        min=1,
+    )
+    max_area: int = param(
+        50000, "most foreground pixels of a target (larger: cloud, not a UAV)", min=1
+    )
+    max_blobs: int = param(64, "report at most this many targets per frame (the largest)", min=1)
+    ghost_contrast: float = param(
+        10.0,
+        "a target whose mean grey level differs from its surroundings' by less than this is a ghost "
+        "(the model still holds what left the spot, e.g. a UAV in the first frame) or drifting cloud: "
+        "it is dropped and the model there re-initialised from the frame; 0 = off",
+        min=0.0,
+    )
+    ghost_margin: int = param(
+        4, "width of the surroundings ring for the ghost test, px", min=1, max=64
+    )
+    illumination_ratio: float = param(
+        0.12,
+        "a jump of the frame's median brightness by more than this fraction is a global "
+        "illumination change: the model is rescaled by the brightness ratio",
+        min=0.0,
+    )
+    reinit_fraction: float = param(
+        0.3,
+        "if more than this fraction of the frame is foreground, the model is re-initialised",
+        min=0.0,
+        max=1.0,
+    )
+
+    def __post_init__(self) -> None:
+        if self.min_matches > self.samples:
+            raise ValueError(f"min_matches {self.min_matches} exceeds samples {self.samples}")
+        if self.min_area > self.max_area:
+            raise ValueError(f"min_area {self.min_area} exceeds max_area {self.max_area}")
+
+
+class VibeDetector:
+    """ViBe + morphology + regional merging on mono8 frames. One per camera (it is stateful).
+
+    mono16 frames are reduced to their top 8 bits (ViBe's radius is in 8-bit grey
+    levels).
+    """
+
+    def __init__(self, params: VibeParams | None = None, name: str = "vibe") -> None:
+        self.params = params or VibeParams()
+        self.frames = FrameSanitizer(name)
+        self.rng = np.random.default_rng(self.params.seed)
+        self.model: np.ndarray | None = None  # (N, H, W) uint8
+        self.level: float | None = None
+        self.reinitialisations = 0
+        self.adaptations = 0
+        self.last_foreground: np.ndarray | None = None
+        self._kernels = {
+            "close": _ellipse(self.params.close_size),
+            "open": _ellipse(self.params.open_size),
+        }
+
+    def reset(self) -> None:
+        """Forget the background model (the next frame initialises it) and the stream."""
+        self.frames.reset()
+        self.model = None
+        self.level = None
+        self.rng = np.random.default_rng(self.params.seed)
+
+    # ------------------------------------------------------------------ public
+
+    def detect(self, image: np.ndarray, predicted_uv: np.ndarray | None = None) -> Detections:
+        """Moving targets in one frame (``predicted_uv`` is not used: ViBe sees the whole frame).
+
+        The first frame (and the first after a resolution change or a
+        re-initialisation) builds the model and yields no detections.
+
+        Raises:
+            DetectionError: the frame is unusable (see :class:`FrameSanitizer`).
+        """
+        img, changed = self.frames(image)
+        if img.dtype == np.uint16:
+            img = (img >> 8).astype(np.uint8)
+        level = float(np.median(img[::16, ::16]))
+        if self.model is None or changed:
+            self.initialise(img)
+            self.level = level
+            return Detections.empty()
+        p = self.params
+        prev = self.level if self.level is not None else level
+        if prev > 0 and abs(level / prev - 1.0) > p.illumination_ratio:
+            self._rescale(level / prev)
+        self.level = level
+        count = self._matches(img)
+        fg = cv2.compare(count, p.min_matches, cv2.CMP_LT)
+        if p.reinit_fraction < 1.0 and cv2.countNonZero(fg) > p.reinit_fraction * fg.size:
+            log.warning(
+                "%s: %.0f%% of the frame is foreground (illumination change?); background model re-initialised",
+                self.frames.name,
+                100.0 * cv2.countNonZero(fg) / fg.size,
+            )
+            self.reinitialisations += 1
+            self.initialise(img)
+            return Detections.empty()
+        self._update(img, fg)
+        return self._blobs(img, fg)
+
+    def initialise(self, img: np.ndarray) -> None:
+        """One-frame initialisation: each sample is the value of a random 3x3 neighbour."""
+        self.model = _init_samples(img, self.params.samples, self.rng)
+
+    # ------------------------------------------------------------------ ViBe
+
+    def _matches(self, img: np.ndarray) -> np.ndarray:
+        """Per pixel, how many samples lie within R (saturating uint8)."""
+        assert self.model is not None
+        r = self.params.radius
+        count = np.zeros(img.shape, np.uint8)
+        diff = np.empty_like(count)
+        hit = np.empty_like(count)
+        for sample in self.model:
+            cv2.absdiff(img, sample, dst=diff)
+            cv2.threshold(diff, r - 1, 1, cv2.THRESH_BINARY_INV, dst=hit)  # 1 where |d| < R
+            cv2.add(count, hit, dst=count)
+        return count
+
+    def _update(self, img: np.ndarray, fg: np.ndarray) -> None:
+        """Conservative random update with spatial propagation (Barnich 2011, 3.3-3.4)."""
+        assert self.model is not None
+        p = self.params
+        n, h, w = self.model.shape
+        hw = h * w
+        flat_model = self.model.reshape(-1)
+        flat_img = img.reshape(-1)
+        flat_fg = fg.reshape(-1)
+        m = max(hw // p.subsampling, 1)
+        # Own model: M pixels drawn with replacement, background ones write one random sample.
+        idx = self.rng.integers(0, hw, m, dtype=np.int64)
+        idx = idx[flat_fg[idx] == 0]
+        k = self.rng.integers(0, n, idx.size, dtype=np.int64)
+        flat_model[k * hw + idx] = flat_img[idx]
+        # Spatial propagation: the value goes into a random neighbour's random sample.
+        idx = self.rng.integers(0, hw, m, dtype=np.int64)
+        idx = idx[flat_fg[idx] == 0]
+        off = _NEIGHBOURS[self.rng.integers(0, 8, idx.size)]
+        y = np.clip(idx // w + off[:, 0], 0, h - 1)
+        x = np.clip(idx % w + off[:, 1], 0, w - 1)
+        k = self.rng.integers(0, n, idx.size, dtype=np.int64)
+        flat_model[k * hw + y * w + x] = flat_img[idx]
+
+    def _rescale(self, gain: float) -> None:
+        """Scale every sample by the brightness ratio of a sudden global illumination change."""
+        assert self.model is not None
+        n, h, w = self.model.shape
+        flat = self.model.reshape(n * h, w)
+        cv2.convertScaleAbs(flat, dst=flat, alpha=gain)
+        self.adaptations += 1
+        log.info(
+            "%s: global illumination changed by x%.2f; background model rescaled",
+            self.frames.name,
+            gain,
+        )
+
+    # ------------------------------------------------------------------ blobs
+
+    def _blobs(self, img: np.ndarray, fg: np.ndarray) -> Detections:
+        """Morphology, regional merging and centroids of the foreground."""
+        p = self.params
+        mask = fg
+        if self._kernels["open"] is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernels["open"])
+        if self._kernels["close"] is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernels["close"])
+        self.last_foreground = mask
+        nz = cv2.findNonZero(mask)
+        if nz is None:
+            return Detections.empty()
+        xy = nz.reshape(-1, 2)
+        x, y = xy[:, 0].astype(np.int64), xy[:, 1].astype(np.int64)
+        piece = cluster_points(x, y, 1.5)  # 8-connected pieces
+        if p.ghost_contrast > 0:
+            # Ghost test per piece, before merging: a ghost is usually a
+            # crescent touching the target that left it.
+            ghost = self._ghosts(img, mask, x, y, piece)
+            if ghost.any():
+                real = ~ghost[piece]
+                x, y, piece = x[real], y[real], piece[real]
+                if x.size == 0:
+                    return Detections.empty()
+        piece_area = np.bincount(piece)[piece]
+        label = cluster_points(x, y, p.merge_distance)
+        area = np.bincount(label)
+        # A target needs one solid piece: scattered single pixels (a slowly
+        # drifting cloud outpacing the model's update) merge but do not count.
+        largest = np.zeros(area.size, np.int64)
+        np.maximum.at(largest, label, piece_area)
+        ok = (area >= p.min_area) & (area <= p.max_area) & (largest >= p.min_piece_area)
+        if not ok.any():
+            return Detections.empty()
+        keep = ok[label]
+        x, y, label = x[keep], y[keep], label[keep]
+        n = np.maximum(area, 1).astype(np.float64)
+        u = np.bincount(label, x, minlength=area.size) / n
+        v = np.bincount(label, y, minlength=area.size) / n
+        # Intensity: mean |frame - background| over the target, the background
+        # being the median of the pixel's samples.
+        assert self.model is not None
+        bgv = np.median(self.model[:, y, x], axis=0)
+        diff = np.abs(img[y, x].astype(np.float64) - bgv)
+        inten = np.bincount(label, diff, minlength=area.size) / n
+        idx = np.flatnonzero(ok)
+        if idx.size > p.max_blobs:
+            idx = idx[np.argsort(-area[idx], kind="stable")[: p.max_blobs]]
+        return Detections(
+            np.column_stack([u[idx], v[idx]]), area[idx].astype(np.float64), inten[idx]
+        )
+
+    def _ghosts(
+        self, img: np.ndarray, mask: np.ndarray, x: np.ndarray, y: np.ndarray, piece: np.ndarray
+    ) -> np.ndarray:
+        """Per foreground piece: does it look like its surroundings in the current frame (a ghost)?
+
+        A real target differs from the sky around it; a ghost (the model still
+        holding an object that has left, e.g. a UAV in the first frame) or a
+        drifting soft cloud edge does not. Ghost regions are healed at once: the
+        model is re-initialised there from the current frame instead of waiting
+        for ViBe's slow propagation. One loop over the frame's larger pieces (a
+        handful), each on its bounding box; pieces under 3 px are left alone.
+        """
+        assert self.model is not None
+        p = self.params
+        h, w = img.shape
+        k = int(piece.max()) + 1
+        area = np.bincount(piece, minlength=k)
+        x0 = np.full(k, w)
+        y0 = np.full(k, h)
+        x1 = np.full(k, -1)
+        y1 = np.full(k, -1)
+        np.minimum.at(x0, piece, x)
+        np.minimum.at(y0, piece, y)
+        np.maximum.at(x1, piece, x)
+        np.maximum.at(y1, piece, y)
+        m = p.ghost_margin
+        ghost = np.zeros(k, bool)
+        candidates = np.flatnonzero(area >= 3)
+        candidates = candidates[np.argsort(-area[candidates], kind="stable")[: 4 * p.max_blobs]]
+        for j in candidates:
+            ya, yb = max(y0[j] - m, 0), min(y1[j] + m + 1, h)
+            xa, xb = max(x0[j] - m, 0), min(x1[j] + m + 1, w)
+            crop = img[ya:yb, xa:xb]
+            fg = mask[ya:yb, xa:xb] > 0
+            if fg.all():
+                continue
+            contrast = abs(float(crop[fg].mean()) - float(np.median(crop[~fg])))
+            if contrast < p.ghost_contrast:
+                ghost[j] = True
+                self.model[:, ya:yb, xa:xb] = _init_samples(crop, p.samples, self.rng)
+        return ghost
+
+
+def _init_samples(img: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, H, W) samples, each pixel's drawn from its 3x3 neighbourhood (Barnich 2011, 3.2)."""
+    h, w = img.shape
+    padded = cv2.copyMakeBorder(img, 1, 1, 1, 1, cv2.BORDER_REFLECT_101)
+    model = np.empty((n, h, w), np.uint8)
+    for k in range(n):
+        pick = rng.integers(0, 9, (h, w), dtype=np.uint8)
+        model[k] = img
+        for s, (dy, dx) in enumerate((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)):
+            if s != 4:
+                np.copyto(
+                    model[k], padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w], where=pick == s
+                )
+    return model
+
+
+def _ellipse(size: int) -> np.ndarray | None:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)) if size > 1 else None

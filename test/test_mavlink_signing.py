@@ -12,7 +12,6 @@ import socket
 import time
 
 import pytest
-from MAVProxy.modules.mavproxy_signing import SigningModule
 
 from uav_camera_array import config
 from uav_camera_array.mavlink import Uplink, UplinkParams
@@ -120,7 +119,8 @@ def test_passphrase_becomes_the_key_mavproxy_signing_setup_makes(tmp_path):
     path = tmp_path / "key"
     path.write_text(PASSPHRASE + "\n")
     # MAVProxy's own function, not a re-implementation of it.
-    assert load_key(path).secret == SigningModule.passphrase_to_key(None, PASSPHRASE)
+    signing_module = pytest.importorskip("MAVProxy.modules.mavproxy_signing").SigningModule
+    assert load_key(path).secret == signing_module.passphrase_to_key(None, PASSPHRASE)
 
 
 def test_unusable_key_files_are_refused_naming_the_file(tmp_path):

@@ -342,3 +342,20 @@ def test_settings_come_from_ros_parameters():
     assert p.robust_gate_px == 5.0 and p.max_iterations == 30
     with pytest.raises(ConfigError, match="min_views"):
         from_parameters(TriangulationParams, {"min_views": 1}, "config/tracker.yaml")
+
+
+def test_a_pixel_outside_the_fisheye_image_circle_is_not_used():
+    cams = fisheye_ring(3)
+    X = ring_target(100.0)
+    point, camera, uv = sightings(cams, X[None])
+    uv[0] = [-5000.0, -5000.0]  # no ray through it
+    tri = triangulate(cams, point, camera, uv)
+    assert tri.status[0] == OK and list(tri.inlier) == [False, True, True]
+    assert np.abs(tri.points[0] - X).max() < 1e-8
+
+
+def test_no_sightings_give_an_empty_result():
+    tri = triangulate(
+        runway_cameras(2, [100, 0, 10]), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2))
+    )
+    assert len(tri) == 0 and tri.residuals.shape == (0, 2)

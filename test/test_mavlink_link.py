@@ -121,7 +121,7 @@ def test_udpin_waits_for_the_autopilot_and_answers_where_it_spoke_from():
         # Until the autopilot speaks we have nowhere to send; then it gets everything.
         assert poll_until(up, lambda: up.link.alive(), 3.0, submit=up)
         assert poll_until(up, lambda: autopilot.received("ODOMETRY"), 3.0, submit=up)
-        assert poll_until(up, lambda: autopilot.received("HEARTBEAT"), 2.5)  # 1 Hz
+        assert poll_until(up, lambda: autopilot.received("HEARTBEAT"), 0.5)  # sent on first contact
 
 
 def test_tcp_port_closed_is_reported_and_retried_with_doubling_backoff():

@@ -196,7 +196,7 @@ def test_heartbeat_says_onboard_controller_with_configured_ids(peer):
     with make_uplink(
         peer, link={"connection": f"udpout:127.0.0.1:{peer.port}", "source_system": 7}
     ) as up:
-        (hb,) = peer.wait_for("HEARTBEAT")
+        hb = peer.wait_for("HEARTBEAT")[0]
         assert run_until(up, lambda: up.link.alive())
     assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID)
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (

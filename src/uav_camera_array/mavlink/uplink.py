@@ -303,6 +303,7 @@ class Uplink:
         self._origin_sent_for: int | None = None  # Link.opens count the origin was sent on
         self._last_autopilot: tuple[int, int] | None = None
         self._started = False
+        self._was_alive = False
 
     @classmethod
     def from_parameters(
@@ -391,12 +392,17 @@ class Uplink:
         if key != self._last_autopilot:
             self._last_autopilot = key
             self.timesync.reset()
+        alive = self.link.is_open and self.link.alive(now)
+        # Announce ourselves at once when the autopilot appears: on udpin it is the
+        # first moment we know where to send.
         if (
             self._last_heartbeat_sent is None
             or now - self._last_heartbeat_sent >= self._hb_interval
+            or (alive and not self._was_alive)
         ):
             self._heartbeat(now)
-        if self.link.is_open and self.link.alive(now):
+        self._was_alive = alive
+        if alive:
             if self.timesync.request_due(now):
                 tc1, ts1 = self.timesync.make_request(self._wall_ns())
                 self._send("timesync", mav.MAVLink_timesync_message(tc1, ts1))

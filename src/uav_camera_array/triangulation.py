@@ -298,21 +298,49 @@ def _quadratic(x: np.ndarray, H: np.ndarray) -> np.ndarray:
 
 
 def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched ``H x = b`` for (K, 3, 3) matrices with ``np.linalg.solve``.
+    """Batched ``H x = b`` for symmetric positive (semi)definite (K, 3, 3) matrices.
 
-    Non-finite systems give NaN rows. An exactly singular matrix makes LAPACK
-    reject the whole batch; then the pseudo-inverse solves every system instead
-    (the singular ones get the minimum-norm solution, which callers detect by its
-    covariance or parallax).
+    Well-conditioned systems (determinant above 1e-10 of the product of the
+    diagonal) are solved in closed form by the adjugate, elementwise over the
+    batch and several times faster than LAPACK on 3x3 stacks; the rest go to
+    ``np.linalg.solve``, with the pseudo-inverse if one of them is exactly
+    singular. Non-finite systems give NaN rows.
     """
-    try:
-        return np.linalg.solve(H, b[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        good = np.all(np.isfinite(H), axis=(1, 2)) & np.all(np.isfinite(b), axis=1)
-        Hs = np.where(good[:, None, None], H, np.eye(3))
-        x = (np.linalg.pinv(Hs) @ np.where(good[:, None], b, 0.0)[..., None])[..., 0]
-        x[~good] = np.nan
-        return x
+    inv, det = _adjugate_3x3(H)
+    with np.errstate(invalid="ignore"):
+        easy = det > 1e-10 * np.abs(H[:, 0, 0] * H[:, 1, 1] * H[:, 2, 2])
+    x = inv[:, :, 0] * b[:, 0, None] + inv[:, :, 1] * b[:, 1, None] + inv[:, :, 2] * b[:, 2, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x /= det[:, None]
+    hard = np.flatnonzero(~easy)
+    if hard.size:
+        Hh, bh = H[hard], b[hard]
+        try:
+            x[hard] = np.linalg.solve(Hh, bh[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            good = np.all(np.isfinite(Hh), axis=(1, 2)) & np.all(np.isfinite(bh), axis=1)
+            Hs = np.where(good[:, None, None], Hh, np.eye(3))
+            xh = (np.linalg.pinv(Hs) @ np.where(good[:, None], bh, 0.0)[..., None])[..., 0]
+            xh[~good] = np.nan
+            x[hard] = xh
+    return x
+
+
+def _adjugate_3x3(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Adjugate (K, 3, 3) and determinant (K,) of symmetric 3x3 matrices, elementwise."""
+    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
+    d, e, f = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    adj = np.empty_like(H)
+    adj[:, 0, 0] = A
+    adj[:, 0, 1] = adj[:, 1, 0] = B
+    adj[:, 0, 2] = adj[:, 2, 0] = C
+    adj[:, 1, 1] = a * f - c * c
+    adj[:, 1, 2] = adj[:, 2, 1] = b * c - a * e
+    adj[:, 2, 2] = a * d - b * b
+    return adj, a * A + b * B + c * C
 
 
 def _inverse_3x3(H: np.ndarray) -> np.ndarray:
@@ -321,22 +349,9 @@ def _inverse_3x3(H: np.ndarray) -> np.ndarray:
     Written out elementwise: an order of magnitude faster than ``np.linalg.inv`` on
     stacks of 3x3 matrices, and accurate to ``cond(H) * eps`` like it.
     """
-    a, b, c = H[:, 0, 0], H[:, 0, 1], H[:, 0, 2]
-    d, e, f = H[:, 1, 1], H[:, 1, 2], H[:, 2, 2]
-    A = d * f - e * e
-    B = c * e - b * f
-    C = b * e - c * d
-    det = a * A + b * B + c * C
-    inv = np.empty_like(H)
+    adj, det = _adjugate_3x3(H)
     with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.where(det != 0, 1.0 / det, np.nan)
-        inv[:, 0, 0] = A * s
-        inv[:, 0, 1] = inv[:, 1, 0] = B * s
-        inv[:, 0, 2] = inv[:, 2, 0] = C * s
-        inv[:, 1, 1] = (a * f - c * c) * s
-        inv[:, 1, 2] = inv[:, 2, 1] = (b * c - a * e) * s
-        inv[:, 2, 2] = (a * d - b * b) * s
-    return inv
+        return adj * np.where(det != 0, 1.0 / det, np.nan)[:, None, None]
 
 
 class _Problem:
@@ -582,21 +597,29 @@ class _Problem:
         lam = np.full(K, params.initial_damping)
         H_out = np.full((K, 3, 3), np.nan)
         h_fresh = np.zeros(K, dtype=bool)
-        keep = start[local]
-        obs, local = obs[keep], local[keep]
+        if not start.all():
+            keep = start[local]
+            obs, local = obs[keep], local[keep]
         r, J = self.project(obs, X[local])
         cost = np.bincount(local, _rowdot(r, r), minlength=K)
         # The DLT solves for a line through each ray, not a half-line: a point it
         # puts behind a pinhole camera has no projection there to refine from.
         behind = start & ~np.isfinite(cost)
         active = np.flatnonzero(start & ~behind)
-        keep = ~behind[local]
-        obs, local, r, J = obs[keep], local[keep], r[keep], J[keep]
+        if behind.any():
+            keep = ~behind[local]
+            obs, local, r, J = obs[keep], local[keep], r[keep], J[keep]
+        # The bookkeeping takes shortcuts (no gathers or masked copies) while every
+        # point is still active and every step accepted, the usual first iteration.
         for _ in range(params.max_iterations):
             if active.size == 0:
                 break
             H, g = _normal_equations(local, J, r, K)
-            H, g, la = H[active], g[active], lam[active]
+            every = active.size == K
+            if every:
+                la = lam
+            else:
+                H, g, la = H[active], g[active], lam[active]
             diag = np.einsum("kii->ki", H)
             step_x = _solve_spd(H + (la[:, None] * diag)[:, :, None] * np.eye(3), -g)
             step = np.sqrt(np.maximum(_quadratic(step_x, H), 0.0))
@@ -604,7 +627,10 @@ class _Problem:
             stuck = ~np.isfinite(step) | (la >= _LAMBDA_MAX)
             loose[active] = (step <= _LOOSE_STEP_PX) & (la <= 1.0)
             converged[active[done]] = True
-            H_out[active] = H
+            if every:
+                H_out = H
+            else:
+                H_out[active] = H
             h_fresh[active[done]] = True
             leave = done | stuck
             if leave.any():
@@ -616,8 +642,11 @@ class _Problem:
                 active, step_x = active[~leave], step_x[~leave]
                 if active.size == 0:
                     break
-            delta = np.zeros((K, 3))
-            delta[active] = step_x
+            if active.size == K:
+                delta = step_x
+            else:
+                delta = np.zeros((K, 3))
+                delta[active] = step_x
             r_new, J_new = self.project(obs, X[local] + delta[local])
             cost_new = np.bincount(local, _rowdot(r_new, r_new), minlength=K)
             # A NaN cost (a step behind a pinhole camera) is never accepted.
@@ -625,9 +654,12 @@ class _Problem:
             accept[active] = cost_new[active] <= cost[active]
             X[accept] += delta[accept]
             cost[accept] = cost_new[accept]
-            take = accept[local]
-            np.copyto(r, r_new, where=take[:, None])
-            np.copyto(J, J_new, where=take[:, None, None])
+            if accept[active].all():
+                r, J = r_new, J_new
+            else:
+                take = accept[local]
+                np.copyto(r, r_new, where=take[:, None])
+                np.copyto(J, J_new, where=take[:, None, None])
             lam[active] = np.where(
                 accept[active],
                 np.maximum(lam[active] * 0.1, _LAMBDA_MIN),

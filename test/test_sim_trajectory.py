@@ -29,11 +29,16 @@ def test_velocity_is_the_derivative_of_position(traj):
 
 def test_waypoints_are_flown_at_the_leg_speeds():
     traj = Waypoints([[0, 0, 10], [100, 0, 10], [100, 50, 10]], [10.0, 5.0], start=2.0)
-    assert traj.end == pytest.approx(2.0 + 10.0 + 10.0)
+    assert traj.period == pytest.approx(10.0 + 10.0)
     np.testing.assert_allclose(traj.position([2.0, 7.0, 12.0, 17.0, 22.0]),
                                [[0, 0, 10], [50, 0, 10], [100, 0, 10], [100, 25, 10], [100, 50, 10]])  # fmt: skip
     np.testing.assert_allclose(traj.velocity([5.0, 15.0]), [[10, 0, 0], [0, 5, 0]])
-    assert list(traj.active([1.9, 2.0, 22.0, 22.1])) == [False, True, True, False]
+    # after the last waypoint it hovers there until it leaves the scene at `end`
+    np.testing.assert_allclose(traj.state(30.0)[0], [[100, 50, 10]])
+    np.testing.assert_allclose(traj.state(30.0)[1], [[0, 0, 0]])
+    assert list(traj.active([1.9, 2.0, 22.0, 1e6])) == [False, True, True, True]
+    gone = Waypoints([[0, 0, 10], [100, 0, 10]], 10.0, end=12.0)
+    assert list(gone.active([11.9, 12.1])) == [True, False]
 
 
 def test_looping_waypoints_repeat():

@@ -13,8 +13,8 @@ truth_rate: 100.0
 scene:
   mode: nir
   bits: 8
-  background: 2.0
-  read_noise: 0.8
+  background: 0.5
+  read_noise: 0.5
   gain: 0.05
   psf_sigma: 0.9
   reference_range: 100.0

@@ -7,7 +7,8 @@ something to see, so a frame costs little more than a copy however large it is.
 Spots are sub-pixel correct: the Gaussian PSF is integrated over each pixel's
 area (pixel ``x`` covers ``[x - 0.5, x + 0.5]``, OpenCV convention), using
 differences of the normal CDF, so the expected intensity centroid of a spot is
-exactly the projected point. Positions come from :meth:`Camera.project`, so
+the projected point (to within exp(-2 pi^2 sigma^2) px, 3e-6 px at sigma 0.8 px: the
+residual of pixel sampling). Positions come from :meth:`Camera.project`, so
 fisheye and distorted lenses place targets where a real lens would.
 """
 
@@ -172,7 +173,8 @@ class CameraRenderer:
             return self._crop(self._bank[self.rng.integers(_BANK_SIZE)]).copy()
         dx, dy = self.scene.cloud_drift
         th, tw = self._tex_shape
-        oy, ox = int(np.floor(dy * t)) % th, int(np.floor(dx * t)) % tw
+        # the texture window moves against the drift so the clouds move with it
+        oy, ox = int(np.floor(-dy * t)) % th, int(np.floor(-dx * t)) % tw
         clouds = self._clouds[oy : oy + self.height, ox : ox + self.width]
         noise = self._crop(self._bank[self.rng.integers(_BANK_SIZE)])
         img = self._sky + clouds * self._sky_mask + noise * self._sigma
@@ -242,7 +244,8 @@ class CameraRenderer:
         dt = t - glint.start
         flux = glint.flux * max(0.0, 1.0 + glint.flicker * float(self.rng.standard_normal()))
         if glint.position is not None:
-            X = np.asarray(glint.position) + np.asarray(glint.velocity) * dt
+            vel = np.asarray(glint.velocity, dtype=np.float64)
+            X = np.asarray(glint.position) + (vel * dt if vel.size == 3 else 0.0)
             uv = self.camera.project(X[None, :])[0]
             if not np.all(np.isfinite(uv)):
                 return

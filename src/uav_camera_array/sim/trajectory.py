@@ -67,9 +67,9 @@ class Trajectory:
 class Waypoints(Trajectory):
     """Straight legs between waypoints (K, 3) flown at constant ``speeds`` (K-1,) m/s.
 
-    ``loop``: fly back to the first waypoint and repeat until ``end`` (default:
-    stop at the last waypoint, i.e. ``end`` = arrival time unless given longer,
-    after which the UAV hovers there).
+    After the last waypoint the UAV hovers there; ``loop``: fly back to the first
+    waypoint and repeat instead. ``end``: when the UAV leaves the scene (default:
+    never); :attr:`period` is the time to fly the legs once.
     """
 
     points: np.ndarray
@@ -103,10 +103,8 @@ class Waypoints(Trajectory):
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "speeds", speeds)
         object.__setattr__(self, "_knots", knots)
-        if not np.isfinite(self.end):
-            object.__setattr__(
-                self, "end", float(self.start + knots[-1]) if not self.loop else float("inf")
-            )
+        if np.isnan(self.end):
+            object.__setattr__(self, "end", float("inf"))
 
     @property
     def period(self) -> float:

@@ -1,0 +1,178 @@
+"""``uav-camera-array simulate``: a real rosbag2 with images, calibration and ground truth."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import yaml
+
+from uav_camera_array import messages as M
+from uav_camera_array.bagio import BagReader
+from uav_camera_array.calibration.io import load_rig
+from uav_camera_array.cli import main
+from uav_camera_array.csvio import read_truth
+from uav_camera_array.sim.scenario import load_scenario
+
+SCENARIO = {
+    "name": "tiny",
+    "duration": 1.0,
+    "seed": 5,
+    "start_time": 100.0,
+    "truth_rate": 20.0,
+    "scene": {"mode": "nir", "background": 1.0, "read_noise": 0.4, "psf_sigma": 0.8},
+    "cameras": [
+        {"name": "a", "resolution": [160, 120], "fov_deg": 60.0, "rate": 10.0,
+         "position": [-5, 0, 1], "look_at": [0, 60, 15], "clock_offset": 0.002},
+        {"name": "b", "resolution": [160, 120], "fov_deg": 60.0, "rate": 10.0, "phase": 0.03,
+         "outages": [[0.5, 0.8]], "position": [5, 0, 1], "look_at": [0, 60, 15]},
+    ],
+    "uavs": [
+        {"id": 4, "waypoints": {"points": [[-10, 60, 15], [10, 60, 15]], "speed": 20.0}, "lamp": 3000.0},
+        {"id": 9, "circle": {"center": [0, 70, 20], "radius": 5, "speed": 3}, "lamp": 3000.0},
+    ],
+}  # fmt: skip
+
+
+@pytest.fixture()
+def scenario_file(tmp_path):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(SCENARIO))
+    return path
+
+
+@pytest.fixture()
+def bag(tmp_path, scenario_file):
+    out = tmp_path / "bag"
+    assert main(["simulate", str(scenario_file), "-o", str(out)]) == 0
+    return out
+
+
+def test_bag_holds_images_camera_info_truth_and_tf(bag):
+    with BagReader(bag) as r:
+        topics = {t: (i.msgtype, i.count) for t, i in r.topics.items()}
+    assert topics == {
+        "/a/image_raw/compressed": ("sensor_msgs/msg/CompressedImage", 10),
+        "/a/camera_info": ("sensor_msgs/msg/CameraInfo", 10),
+        "/b/image_raw/compressed": ("sensor_msgs/msg/CompressedImage", 7),  # 3 frames in the outage
+        "/b/camera_info": ("sensor_msgs/msg/CameraInfo", 7),
+        "/ground_truth/tracks": ("sensor_msgs/msg/PointCloud2", 20),
+        "/tf_static": ("tf2_msgs/msg/TFMessage", 1),
+    }
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert (
+        meta["version"] == 9
+        and meta["storage_identifier"] == "mcap"
+        and meta["message_count"] == 55
+    )
+
+
+def test_images_are_png_of_the_calibrated_size_with_stamps_on_the_camera_clock(bag):
+    rig = load_rig(bag / "calib")
+    stamps = {"a": [], "b": []}
+    logs = []
+    with BagReader(bag, topics=["/a/image_raw/compressed", "/b/image_raw/compressed"]) as r:
+        for m in r.messages():
+            cam = m.topic.split("/")[1]
+            img = M.image_from_msg(m.msg)
+            assert (
+                m.msg.format == "mono8; png compressed"
+                and m.msg.header.frame_id == f"{cam}_optical"
+            )
+            rig.check_image_size(cam, img.shape[1], img.shape[0])
+            stamps[cam].append(m.stamp - 100.0)
+            logs.append(m.log_time)
+    assert logs == sorted(logs)
+    np.testing.assert_allclose(stamps["a"], np.arange(10) * 0.1 + 0.002, atol=1e-6)  # clock offset
+    np.testing.assert_allclose(stamps["b"], [0.03, 0.13, 0.23, 0.33, 0.43, 0.83, 0.93], atol=1e-6)
+
+
+def test_calibration_folder_is_the_scenario_truth(bag, scenario_file):
+    rig = load_rig(bag / "calib")
+    sc = load_scenario(scenario_file)
+    assert rig.names == ("a", "b")
+    for spec in sc.cameras:
+        assert rig[spec.name].intrinsics == spec.intrinsics
+        np.testing.assert_allclose(rig[spec.name].pose.rotation, spec.pose.rotation, atol=1e-12)
+        np.testing.assert_allclose(rig[spec.name].pose.position, spec.pose.position)
+
+
+def test_ground_truth_in_bag_and_csv_matches_the_trajectories(bag, scenario_file):
+    sc = load_scenario(scenario_file)
+    truth = read_truth(bag / "truth.csv")
+    assert len(truth) == 20 * 2  # two UAVs at 20 Hz for 1 s
+    with BagReader(bag, topics=["/ground_truth/tracks"]) as r:
+        sets = [M.tracks_from_msg(m.msg, "/ground_truth/tracks") for m in r.messages()]
+    for ts in sets:
+        t = ts.stamp - 100.0
+        for tr in ts.tracks:
+            uav = next(u for u in sc.uavs if u.id == tr.track_id)
+            p, v = uav.trajectory.state(t)
+            np.testing.assert_allclose(tr.position, p[0], atol=1e-4)  # float32 in the cloud
+            np.testing.assert_allclose(tr.velocity, v[0], atol=1e-5)
+    row = truth[truth["track_id"] == 9][3]
+    p = next(u for u in sc.uavs if u.id == 9).trajectory.position(row["stamp"] - 100.0)[0]
+    np.testing.assert_allclose([row["x"], row["y"], row["z"]], p, atol=1e-5)
+
+
+def test_spots_are_where_truth_pixels_says(bag):
+    rows = list(csv.DictReader(open(bag / "truth_pixels.csv")))
+    first = {(r["camera"], r["track_id"]): r for r in reversed(rows)}  # earliest row per pair
+    with BagReader(bag, topics=["/a/image_raw/compressed"]) as r:
+        img = M.image_from_msg(next(iter(r.messages())).msg).astype(float)
+    row = first[("a", "4")]
+    u, v = float(row["u"]), float(row["v"])
+    x0, y0 = int(round(u)) - 4, int(round(v)) - 4
+    win = img[y0 : y0 + 9, x0 : x0 + 9] - 1.0  # background level
+    yy, xx = np.mgrid[y0 : y0 + 9, x0 : x0 + 9]
+    # ~3000 DN at 100 m -> ~1000 DN at 60 m; 0.4 DN read noise: centroid within 0.1 px
+    np.testing.assert_allclose(
+        [(win * xx).sum() / win.sum(), (win * yy).sum() / win.sum()], [u, v], atol=0.1
+    )
+
+
+def test_same_seed_same_bag_contents(tmp_path, scenario_file, bag):
+    again = tmp_path / "again"
+    assert main(["simulate", str(scenario_file), "-o", str(again)]) == 0
+
+    def frames(path):
+        with BagReader(path, topics=["/b/image_raw/compressed"]) as r:
+            return [bytes(m.msg.data) for m in r.messages()]
+
+    assert frames(again) == frames(bag)
+
+
+def test_raw_images_sqlite3_duration_and_seed_options(tmp_path, scenario_file):
+    out = tmp_path / "raw"
+    argv = ["simulate", str(scenario_file), "-o", str(out), "--raw-images", "--storage", "sqlite3",
+            "--duration", "0.5", "--seed", "2"]  # fmt: skip
+    assert main(argv) == 0
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == "sqlite3"
+    with BagReader(out, topics=["/a/image_raw"]) as r:
+        msgs = list(r.messages())
+    assert len(msgs) == 5 and msgs[0].msg.encoding == "mono8"
+    assert M.image_from_msg(msgs[0].msg).shape == (120, 160)
+
+
+def test_existing_output_is_refused_unless_forced(tmp_path, scenario_file, bag, capsys):
+    assert main(["simulate", str(scenario_file), "-o", str(bag)]) == 2
+    assert "exists already" in capsys.readouterr().err
+    assert (
+        main(["simulate", str(scenario_file), "-o", str(bag), "--force", "--duration", "0.2"]) == 0
+    )
+    with BagReader(bag) as r:
+        assert r.topics["/a/image_raw/compressed"].count == 2
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    assert main(["simulate", str(scenario_file), "-o", str(plain), "--force"]) == 2
+    assert "only a bag folder" in capsys.readouterr().err
+
+
+def test_bad_scenario_exits_2_naming_the_field(tmp_path, capsys):
+    bad = dict(SCENARIO, cameras=[dict(SCENARIO["cameras"][0], rate="fast")])
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(bad))
+    assert main(["simulate", str(path), "-o", str(tmp_path / "x")]) == 2
+    assert "bad.yaml: cameras[0].rate: expected a finite number" in capsys.readouterr().err

@@ -176,3 +176,22 @@ def test_metadata_has_what_ros2_bag_info_and_play_read(tmp_path):
     assert qos["/cam0/image_raw/compressed"]["reliability"] == "best_effort"  # sensor data
     assert qos["/uav/tracks"]["reliability"] == "reliable"
     assert qos["/tf_static"]["durability"] == "transient_local"  # latched for late joiners
+
+
+def test_storage_files_carry_what_jazzys_storage_plugins_check(tmp_path):
+    import sqlite3
+    import struct
+
+    mcap_bag, db_bag = tmp_path / "m", tmp_path / "s"
+    for path, storage in ((mcap_bag, "mcap"), (db_bag, "sqlite3")):
+        with BagWriter(path, storage=storage) as bag:
+            bag.write("/uav/tracks", tracks(1.0), 1.0)
+    data = (mcap_bag / "m.mcap").read_bytes()
+    assert data[:8] == b"\x89MCAP0\r\n" and data[8] == 0x01  # magic, then the Header record
+    (n,) = struct.unpack_from("<I", data, 17)
+    assert data[21 : 21 + n] == b"ros2"  # rosbag2_storage_mcap only opens the ros2 profile
+    with sqlite3.connect(db_bag / "s.db3") as db:
+        (version,) = db.execute("SELECT schema_version FROM schema").fetchone()
+        cols = {row[1] for row in db.execute("PRAGMA table_info(topics)")}
+    assert version == 4  # the sqlite3 schema of Jazzy's rosbag2_storage_default_plugins
+    assert {"offered_qos_profiles", "type_description_hash"} <= cols

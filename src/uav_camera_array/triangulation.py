@@ -10,8 +10,8 @@ call each camera model once) and over LM iterations / robust rounds.
    cameras (rays beyond 90 degrees off axis included) are undistorted first.
    Each view contributes the rows of ``d x ([I | -C] X) = 0`` (the bearing ``d``
    in the world frame, ``C`` the optical centre), the homogeneous system is
-   Hartley-normalised per point (camera centres moved to their centroid and
-   scaled to unit RMS spread) and ``min ||A X|| s.t. ||X|| = 1`` (eq. 10) is
+   Hartley-normalised (camera centres moved to their centroid and scaled to
+   unit RMS spread) and ``min ||A X|| s.t. ||X|| = 1`` (eq. 10) is
    solved as the smallest eigenvector of ``A^T A``.
 2. Refinement: Levenberg–Marquardt on the pixel reprojection error of the
    fisheye paper (eq. 3), with per-point 3x3 normal equations, per-point
@@ -412,6 +412,14 @@ class _Problem:
         self.R = np.stack([c.pose.rotation for c in self.cameras])
         self.C = np.stack([c.pose.position for c in self.cameras])
         self.centre = self.C[self.camera]
+        # Hartley normalisation for the DLT: the cameras' centroid at the origin and
+        # their RMS distance from it 1, so that A^T A is well conditioned. (The
+        # inhomogeneous part of the solution does not depend on it; eq. 10's
+        # unit-norm constraint does, mildly.)
+        self.c_bar = self.C.mean(axis=0)
+        spread = np.sqrt(np.mean(np.sum((self.C - self.c_bar) ** 2, axis=1)))
+        self.c_scale = float(spread) if spread > 0 else 1.0
+        self.centre_n = np.ascontiguousarray(((self.C - self.c_bar) / self.c_scale).T)
         self.ray = np.empty((M, 3))
         # Sightings in camera order: every subset taken from it in order keeps each
         # camera's rows contiguous, so the camera models see slices, not gathers.
@@ -430,6 +438,8 @@ class _Problem:
         # ``h_fresh``: the last LM iteration's, reused for the covariance.
         self.H = np.full((P, 3, 3), np.nan)
         self.h_fresh = np.zeros(P, dtype=bool)
+        # Sum of squared inlier residuals (px^2) at the current solution.
+        self.cost = np.full(P, np.nan)
 
     def select(self, mask: np.ndarray) -> np.ndarray:
         """Indices of the sightings in ``mask`` (M,), in camera order."""
@@ -491,17 +501,9 @@ class _Problem:
         sighting's point in ``pts``. Returns (K, 3), NaN for points at infinity.
         """
         K = pts.size
-        C = self.centre[obs]
-        n = np.bincount(local, minlength=K).astype(np.float64)
-        # Hartley normalisation: centroid of the point's cameras at the origin and
-        # their RMS distance from it 1, so that A^T A is well conditioned.
-        cbar = _segment_sum(local, C, K) / n[:, None]
-        Cc = C - cbar[local]
-        s = np.sqrt(np.bincount(local, _rowdot(Cc, Cc), minlength=K) / n)
-        s = np.where(s > 0, s, 1.0)
         # (3, L) component rows: elementwise products of contiguous rows are much
         # faster than of the strided columns of an (L, 3) array.
-        c = np.ascontiguousarray(Cc.T) / s[local]
+        c = self.centre_n[:, self.camera[obs]]
         d = np.ascontiguousarray(self.ray[obs].T)
         # Rows u^T [I | -C] for the two unit vectors u orthogonal to d: their
         # outer products sum to the projector I - d d^T, so the view's block of
@@ -538,7 +540,7 @@ class _Problem:
         # A point at infinity (parallel rays) has no finite x.
         far = ~(np.linalg.norm(x, axis=1) < 1e12)
         x[far] = np.nan
-        return cbar + s[:, None] * x
+        return self.c_bar + self.c_scale * x
 
     def solve(
         self,
@@ -562,9 +564,12 @@ class _Problem:
 
         X0 = self.dlt(pts, obs, local)
         start = np.all(np.isfinite(X0), axis=1)
-        Xs, converged, behind, H, h_fresh = self._levenberg_marquardt(obs, local, X0, start, params)
+        Xs, converged, behind, H, h_fresh, cost = self._levenberg_marquardt(
+            obs, local, X0, start, params
+        )
         self.H[pts] = H
         self.h_fresh[pts] = h_fresh & converged
+        self.cost[pts] = cost
 
         status[pts[~start]] = PARALLEL
         status[pts[behind]] = BEHIND
@@ -579,13 +584,14 @@ class _Problem:
         X0: np.ndarray,
         start: np.ndarray,
         params: TriangulationParams,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Batched LM on the reprojection error (fisheye paper eq. 3) from ``X0``.
 
         Only points with ``start`` are solved. Returns the refined points, whether
-        each converged, whether it started behind a pinhole camera, and each
-        point's last ``J^T J`` (K, 3, 3) with whether that is at the returned point
-        (it is for points that stopped on the step test). Converged: its next step would move its projections by less
+        each converged, whether it started behind a pinhole camera, each point's
+        last ``J^T J`` (K, 3, 3) with whether that is at the returned point (it is
+        for points that stopped on the step test), and the sum of squared
+        residuals (px^2) at the returned point. Converged: its next step would move its projections by less
         than ``step_tolerance_px`` (measured as ``sqrt(dX^T J^T J dX)``, which
         divided by sigma_px is the step in units of the point's own standard
         deviation), with the damping too small to be what keeps the step short.
@@ -668,7 +674,7 @@ class _Problem:
         self._store(obs, r)
         converged |= loose & start & ~behind
         converged &= np.all(np.isfinite(X), axis=1)
-        return X, converged, behind, H_out, h_fresh
+        return X, converged, behind, H_out, h_fresh, cost
 
     def _store(self, obs: np.ndarray, r: np.ndarray) -> None:
         self.res[obs] = r
@@ -699,9 +705,8 @@ class _Problem:
         suspect, and it is dropped if its residual against the solution of the
         others exceeds ``thr_px`` (or, for a failed point, if the others solve).
         """
-        obs = np.flatnonzero(candidates[self.point] & inlier & self.fresh)
-        total = np.bincount(self.point[obs], _rowdot(self.res[obs], self.res[obs]), self.n_points)
-        test = (candidates & (total > thr_px * thr_px)) | failed
+        with np.errstate(invalid="ignore"):
+            test = (candidates & (self.cost > thr_px * thr_px)) | failed
         o = np.flatnonzero(test[self.point] & inlier)
         if o.size == 0:
             return o
@@ -774,7 +779,6 @@ class _Problem:
                 self.point[o], self.project(o, X[self.point[o]])[1], None, P
             )
             H[need] = H_need[need]
-        sq = np.bincount(pt, _rowdot(residuals[obs], residuals[obs]), minlength=P)
         cov = np.full((P, 3, 3), np.nan)
         ok = np.flatnonzero(status == OK)
         if ok.size:
@@ -786,7 +790,7 @@ class _Problem:
             status[ok[~good]] = PARALLEL
         ok = status == OK
         with np.errstate(invalid="ignore", divide="ignore"):
-            rms = np.sqrt(sq / np.maximum(n_views, 1))
+            rms = np.sqrt(self.cost / np.maximum(n_views, 1))
         residuals[~ok[self.point]] = np.nan
         return Triangulation(
             points=np.where(ok[:, None], X, np.nan),

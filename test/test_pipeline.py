@@ -205,7 +205,7 @@ def test_results_do_not_depend_on_the_number_or_kind_of_workers(flight, replayed
     bag, calib = flight
     _, out = replayed
     reference = (out / "tracks.csv").read_text()
-    for workers, executor in ((1, "thread"), (2, "process")):
+    for workers, executor in ((1, "thread"), (2, "inline"), (2, "process")):
         dest = tmp_path / f"{executor}{workers}"
         replay(
             bag, calib, dest, workers=workers, executor=executor, write_bag=False, progress=False

@@ -466,7 +466,7 @@ class DetectionLanes:
         if self._sent[lane] != self._tracks_version:
             tracks, self._sent[lane] = self._tracks, self._tracks_version
         if self.executor == "inline":
-            self._pending.append(_Done(self._lanes[0].run(camera, stamp, data, msgtype, tracks)))
+            self._pending.append(_Done(self._lanes[lane].run(camera, stamp, data, msgtype, tracks)))
         elif self.executor == "thread":
             self._pending.append(
                 self._pools[lane].submit(

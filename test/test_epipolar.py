@@ -47,10 +47,20 @@ def targets(centre, n=30, spread=20.0, seed=0):
     return np.asarray(centre, float) + np.random.default_rng(seed).normal(0, spread, (n, 3))
 
 
-@pytest.mark.parametrize("pair", [pinhole_pair, fisheye_pair], ids=["pinhole", "fisheye"])
-def test_true_correspondences_have_zero_error(pair):
+def mixed_pair():
+    a, _ = pinhole_pair()
+    _, b = fisheye_pair()
+    return a, b
+
+
+@pytest.mark.parametrize(
+    "pair,centre",
+    [(pinhole_pair, [150, 0, 25]), (fisheye_pair, [100, 0, 40]), (mixed_pair, [100, 0, 40])],
+    ids=["pinhole", "fisheye", "pinhole-fisheye"],
+)
+def test_true_correspondences_have_zero_error(pair, centre):
     a, b = pair()
-    X = targets([150, 0, 25] if pair is pinhole_pair else [100, 0, 40])
+    X = targets(centre)
     E = epipolar_error(a, a.project(X), b, b.project(X))
     assert E.shape == (30, 30)
     assert np.abs(np.diag(E)).max() < 1e-6

@@ -11,8 +11,9 @@ call each camera model once) and over LM iterations / robust rounds.
    Each view contributes the rows of ``d x ([I | -C] X) = 0`` (the bearing ``d``
    in the world frame, ``C`` the optical centre), the homogeneous system is
    Hartley-normalised (camera centres moved to their centroid and scaled to
-   unit RMS spread) and ``min ||A X|| s.t. ||X|| = 1`` (eq. 10) is
-   solved as the smallest eigenvector of ``A^T A``.
+   unit RMS spread) and ``min ||A X|| s.t. ||X|| = 1`` (eq. 10), the smallest
+   eigenvector of ``A^T A``, is found from its secular equation with two
+   batched 3x3 solves.
 2. Refinement: Levenberg–Marquardt on the pixel reprojection error of the
    fisheye paper (eq. 3), with per-point 3x3 normal equations, per-point
    Marquardt damping and per-point convergence (converged points leave the
@@ -24,13 +25,14 @@ call each camera model once) and over LM iterations / robust rounds.
    robust_gate_px)`` (one per point per round, only while 3 or more views
    remain), so one false sighting does not drag the point.
 4. Checks: fewer than ``min_views`` cameras, rays within ``min_parallax_deg`` of
-   each other, a solution behind a camera (negative depth for pinhole models,
-   opposite to the observed ray for any model) and non-convergence give a status
-   code and NaN instead of numbers.
+   each other, a solution behind a camera (no projection: negative depth for
+   pinhole models; or opposite to an observed ray, for any model) and
+   non-convergence give a status code and NaN instead of numbers.
 
 The covariance is the Gauss–Newton one, ``sigma_px^2 (J^T J)^-1`` at the solution
-over the inlier views, which at this noise level equals the Cramér–Rao bound
-(benchmarks/triangulation_accuracy.py measures it).
+over the inlier views. Wherever the range uncertainty is a few per cent of the
+range or less, the solution's error reaches the Cramér–Rao bound and this
+covariance describes it (benchmarks/triangulation_accuracy.py measures both).
 """
 
 from __future__ import annotations

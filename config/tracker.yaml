@@ -21,16 +21,15 @@ tracker:
     min_measurement_sigma: 0.002    # m, floor on the triangulation's per-axis sigma
     report_tentative: false         # publish tentative tracks too
     triangulation:
+      method: "lm"                  # lm: DLT + Levenberg-Marquardt; rays: weighted ray intersection (fast)
       sigma_px: 0.5                 # px, detection noise; scales the covariance
       robust: true                  # drop a view far off the rest and re-solve
       max_rms_px: 3.0               # px; groups triangulating worse are dropped
-      min_views: 2
-      max_iterations: 20
-      step_tolerance_px: 1.0e-6
-      initial_damping: 1.0e-6
-      min_parallax_deg: 0.05
-      robust_sigma: 5.0
-      robust_gate_px: 3.0
+      consistency: 0.999            # chi-square quantile of residuals / sigma_px^2 (0 = off)
+      min_views: 2                  # fewest inlier views
+      # The solver settings of the triangulation module (max_iterations, step_tolerance_px,
+      # initial_damping, min_parallax_deg, robust_sigma, robust_gate_px) may be set here too;
+      # left out, its own defaults apply.
     selection:                      # which track goes to /uav/pose (selection module)
       policy: "longest"             # id, longest or approach
       target_id: -1

@@ -127,6 +127,12 @@ class AssociationParams:
     min_parallax_deg: float = param(
         0.2, "smallest angle between two rays for their intersection to seed a group", min=0.0
     )
+    seed_partners: int = param(
+        3,
+        "each camera seeds groups with its this many widest-baseline partners (0: every pair); "
+        "the other cameras still join the groups through the reprojection search",
+        min=0,
+    )
     max_detections: int = param(
         400,
         "per camera and frame, the largest detections (by area) kept; the rest is clutter",
@@ -425,6 +431,7 @@ class Associator:
         self.focal = np.array([c.focal_px for c in self.cameras], dtype=np.float64)
         self.stats = AssociationStats()
         self._cos_parallax = math.cos(math.radians(self.params.min_parallax_deg))
+        self._pair_ok, self._partner_rank = self._seed_pair_table()
 
     # ------------------------------------------------------------------ public
 
@@ -451,7 +458,7 @@ class Associator:
         self.stats.seeds = int(X.shape[0])
         if X.shape[0] == 0:
             return Observations.empty(frameset.stamp)
-        views, X, rms = self._grow(view, X, force)
+        views, X, rms = self._grow(view, X, force, preds)
         n_views = (views >= 0).sum(axis=1)
         predicted = np.zeros(X.shape[0], bool)
         if preds.shape[0]:
@@ -520,7 +527,9 @@ class Associator:
     def _pair_seeds(self, v: _Views) -> np.ndarray:
         """Gated Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b)."""
         p = self.params
-        ia, ib = np.triu_indices(v.n, 1)
+        ia, ib = self._pairs(v.cams)
+        if ia.size == 0:
+            return np.zeros((0, 4), np.int64)
         t = v.centers[ib] - v.centers[ia]  # (Q, 3) baselines
         Ra, Rb = v.rays[ia], v.rays[ib]  # (Q, N, 3)
         na = _cross(t[:, None, :], Ra)
@@ -528,13 +537,12 @@ class Associator:
         triple = np.abs(na @ np.transpose(Rb, (0, 2, 1)))  # (Q, N, N) |t . (a x b)|
         la = np.sqrt(np.einsum("qnk,qnk->qn", na, na))
         lb = np.sqrt(np.einsum("qnk,qnk->qn", nb, nb))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            # Eq. 5 on the viewing sphere (epipolar_cost_sphere); sin = angle to 1e-5
-            # relative within any usable gate, so the arcsine is left out here.
-            cost = triple * (
-                v.focal[ib][:, None, None] / la[:, :, None]
-                + v.focal[ia][:, None, None] / lb[:, None, :]
-            )
+        # Eq. 5 on the viewing sphere (epipolar_cost_sphere); sin = angle to 1e-5
+        # relative within any usable gate, so the arcsine is left out here. Padding
+        # rays (zero) get unit norms so no NaN is made; they are masked below.
+        wa = v.focal[ib][:, None] / np.where(la > 0, la, 1.0)
+        wb = v.focal[ia][:, None] / np.where(lb > 0, lb, 1.0)
+        cost = triple * (wa[:, :, None] + wb[:, None, :])
         if p.epipolar_metric == "image":
             cost = self._image_cost(v, ia, ib, cost.shape)
         q, i, j = np.nonzero(cost <= p.epipolar_gate_px)
@@ -551,6 +559,41 @@ class Associator:
         keep = _hungarian_by_pair(q, i, j, c, p.epipolar_gate_px)
         q, i, j = q[keep], i[keep], j[keep]
         return np.stack([ia[q], i, ib[q], j], axis=1).astype(np.int64)
+
+    def _seed_pair_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Which camera pairs seed groups, and every camera's partners by baseline (widest first).
+
+        A wide baseline separates depths best and its epipolar lines cross the
+        image at the steepest angle, so it gives the fewest ghosts per pair.
+        """
+        n = len(self.cameras)
+        base = np.linalg.norm(self.centers[:, None, :] - self.centers[None, :, :], axis=2)
+        rank = np.argsort(-base, axis=1, kind="stable")
+        rank = np.array(
+            [[j for j in row if j != i] for i, row in enumerate(rank)], np.int64
+        ).reshape(n, -1)
+        ok = np.zeros((n, n), bool)
+        k = self.params.seed_partners
+        for i in range(n):
+            ok[i, rank[i] if k == 0 else rank[i, :k]] = True
+        return ok | ok.T, rank
+
+    def _pairs(self, cams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Seeding pairs among the cameras present (slot indices), every camera in at least one."""
+        ia, ib = np.triu_indices(cams.size, 1)
+        use = self._pair_ok[cams[ia], cams[ib]]
+        slot = {int(c): s for s, c in enumerate(cams)}
+        covered = np.zeros(cams.size, bool)
+        covered[ia[use]] = covered[ib[use]] = True
+        for s in np.flatnonzero(~covered):
+            # Its chosen partners are all missing: take its widest partner present.
+            partner = next(
+                (slot[int(j)] for j in self._partner_rank[cams[s]] if int(j) in slot), None
+            )
+            if partner is not None:
+                a, b = min(s, partner), max(s, partner)
+                use |= (ia == a) & (ib == b)
+        return ia[use], ib[use]
 
     def _image_cost(self, v: _Views, ia: np.ndarray, ib: np.ndarray, shape) -> np.ndarray:
         """Eq. 5 on undistorted pixels via :func:`.epipolar.epipolar_error` (pinhole exact)."""
@@ -607,9 +650,15 @@ class Associator:
             X[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
         return X
 
-    def _grow(self, v: _Views, X: np.ndarray, force: np.ndarray):
-        """Views within the reprojection gate join each seed; solve; look once more."""
-        gate = self.params.reprojection_gate_px
+    def _grow(self, v: _Views, X: np.ndarray, force: np.ndarray, preds: np.ndarray):
+        """Views within the reprojection gate join each seed; solve; look once more.
+
+        Seeds that found no view beyond their own pair and have no track near
+        them are dropped after the first look: solving the same two rays again
+        cannot find them more, and they are most of the seeds in clutter.
+        """
+        p = self.params
+        gate = p.reprojection_gate_px
         idx, err = self._search(v, X)
         views = np.where(err <= gate, idx, -1)
         seeded = np.flatnonzero(force[:, 0] >= 0)
@@ -617,6 +666,12 @@ class Associator:
         views[seeded, force[seeded, 2]] = force[seeded, 3]
         views = _unique_rows(views)  # the pairs of one UAV agree from here on
         X = self._solve(v, views)
+        need = min(p.min_views, v.n)
+        few = (views >= 0).sum(axis=1) < need
+        if few.any() and preds.shape[0]:
+            d = np.linalg.norm(X[few, None, :] - preds[None, :, :], axis=2)
+            few[few] = ~(d.min(axis=1) <= p.prediction_radius)
+        views, X = views[~few], X[~few]
         finite = np.isfinite(X).all(axis=1)
         idx, err = self._search(v, np.where(finite[:, None], X, 0.0))
         views = np.where((err <= gate) & finite[:, None], idx, -1)
@@ -720,22 +775,21 @@ def _hungarian_by_pair(
 ) -> np.ndarray:
     """Which gated candidates (pair q, row i, column j) the per-pair Hungarian solutions keep.
 
-    Candidates that compete with no other in their pair (the usual case) are kept
-    as they are. The contested ones of all pairs go into one block-diagonal
-    matrix -- rows are (pair, row) keys, columns (pair, column) keys, so blocks
-    share nothing and one ``linear_sum_assignment`` solves every pair's eq. 6 at
-    once: most gated matches first, then the smallest total error.
+    Candidates that share their row and column with no other candidate of their
+    pair (the usual case) are kept as they are. The contested ones of all pairs
+    go into one block-diagonal matrix -- rows are (pair, row) keys, columns
+    (pair, column) keys, so blocks share nothing and one ``linear_sum_assignment``
+    solves every pair's eq. 6 at once: most gated matches first, then the
+    smallest total error.
     """
     keep = np.ones(q.size, bool)
     n = int(max(i.max(), j.max())) + 1
     _, rinv, rcnt = np.unique(q * n + i, return_inverse=True, return_counts=True)
     _, cinv, ccnt = np.unique(q * n + j, return_inverse=True, return_counts=True)
-    contested = np.flatnonzero((rcnt[rinv] > 1) | (ccnt[cinv] > 1))
-    if contested.size == 0:
+    sel = np.flatnonzero((rcnt[rinv] > 1) | (ccnt[cinv] > 1))
+    if sel.size == 0:
         return keep
-    # A contested pair's uncontested candidates belong to the same matrix.
-    pairs = np.unique(q[contested])
-    sel = np.flatnonzero(np.isin(q, pairs))
+    # Uncontested candidates are 1x1 problems of their own: only the contested go in.
     rows, ri = np.unique(q[sel] * n + i[sel], return_inverse=True)
     cols, ci = np.unique(q[sel] * n + j[sel], return_inverse=True)
     big = gate * 1e3 + 1.0

@@ -218,3 +218,16 @@ def test_visible_sky_is_brighter_at_the_horizon_and_clouds_drift():
     shifted = np.roll(a, 10, axis=1)  # 10 px/s for 1 s
     top = slice(0, horizon_row - 10)
     assert np.abs(b[top, 20:] - shifted[top, 20:]).mean() < 0.1 * np.abs(b[top] - a[top]).mean()
+
+
+def test_sixteen_bit_scenes_render_mono16_with_their_own_saturation():
+    spec = camera()
+    scene = SceneSpec(
+        mode="nir", bits=16, saturation=4095.0, background=40.0, read_noise=3.0, gain=0.5
+    )
+    r = CameraRenderer(spec, scene, np.random.default_rng(15))
+    img, uv = r.render(
+        0.0, np.array([[0.0, 20.0, 0.0]]), np.array([True]), [UavSpec(1, DUMMY, lamp=1e6)]
+    )
+    assert img.dtype == np.uint16 and img.max() == 4095  # a 12-bit sensor in mono16
+    assert 30 < np.median(img) < 50

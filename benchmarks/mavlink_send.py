@@ -282,6 +282,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats, 3 s stream")
     args = parser.parse_args()
+    load = os.getloadavg()
+    print(
+        f"machine: {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (others' work skews the figures)"
+    )
     bench_cost(n=500 if args.quick else 2000, repeat=3 if args.quick else 7)
     bench_stream(3.0 if args.quick else 10.0)
 

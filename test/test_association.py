@@ -327,3 +327,25 @@ def test_stage_parameters_are_validated():
         AssociatorStage(Rig(ring_rig(2)), {"epipolar_gate_px": -1.0})
     with pytest.raises(AssociationError, match="reference_camera"):
         AssociatorStage(Rig(ring_rig(2)), {"framesets": {"reference_camera": "camX"}})
+
+
+def test_a_uav_seen_only_by_two_cameras_that_do_not_seed_together_is_still_grouped():
+    # On an 8-camera ring with one seeding partner each (the opposite camera),
+    # neighbours 0 and 1 never seed together; alone in a frame set they must.
+    cams = ring_rig(8)
+    X = np.array([[0.0, 0.0, 25.0]])
+    frames = {
+        c.name: DetectionFrame(c.name, 0.0, Detections(c.project(X), np.ones(1), np.ones(1)))
+        for c in cams[:2]
+    }
+    obs = Associator(cams, AssociationParams(seed_partners=1, min_views=2)).associate(
+        FrameSet(0.0, frames)
+    )
+    assert obs.n_groups == 1 and sorted(obs.camera.tolist()) == [0, 1]
+
+
+def test_the_shipped_parameter_file_builds_the_stage(repo_root):
+    from uav_camera_array.config import load_parameter_files
+
+    params = load_parameter_files([repo_root / "config" / "associator.yaml"])["associator"]
+    assert AssociatorStage(Rig(ring_rig(3)), params).params == AssociationParams()

@@ -205,3 +205,32 @@ def test_stage_reads_its_parameters_from_a_mapping_and_rejects_unknown_ones():
     assert stage.params.max_speed == 12.0
     with pytest.raises(ConfigError, match="max_sped"):
         TrackerStage(Rig(ring_rig(2)), {"max_sped": 12.0})
+
+
+def test_the_shipped_parameter_file_builds_the_stage(repo_root):
+    from uav_camera_array.config import load_parameter_files
+    from uav_camera_array.tracking import TrackerStageParams
+
+    params = load_parameter_files([repo_root / "config" / "tracker.yaml"])["tracker"]
+    assert TrackerStage(Rig(ring_rig(2)), params).params == TrackerStageParams()
+
+
+def test_ray_triangulation_agrees_with_levenberg_marquardt_within_the_noise():
+    from uav_camera_array.tracking.stage import triangulate_rays
+    from uav_camera_array.triangulation import triangulate
+
+    cams = ring_rig(4)
+    rng = np.random.default_rng(8)
+    X = rng.normal([0, 0, 25], 8.0, (50, 3))
+    point = np.repeat(np.arange(50), 4)
+    camera = np.tile(np.arange(4), 50)
+    uv = np.concatenate([cams[c].project(X[p][None]) for p, c in zip(point, camera)]) + rng.normal(
+        0, 0.5, (200, 2)
+    )
+    lm = triangulate(cams, point, camera, uv, 50, 0.5)
+    rays = triangulate_rays(cams, point, camera, uv, 50, 0.5)
+    assert rays.valid.all() and lm.valid.all()
+    sigma = np.sqrt(np.trace(lm.covariance, axis1=1, axis2=2))
+    # Both estimate the same point; they differ by a small fraction of its uncertainty.
+    assert np.all(np.linalg.norm(rays.points - lm.points, axis=1) < 0.3 * sigma)
+    np.testing.assert_allclose(np.trace(rays.covariance, axis1=1, axis2=2), sigma**2, rtol=0.25)

@@ -44,7 +44,8 @@ from .frames import DetectionError, FrameSanitizer
 
 log = logging.getLogger(__name__)
 
-# The variance kept by a +-3.5 sigma clip of a Gaussian.
+# MAD-to-sigma of a Gaussian, and the variance kept by a +-3.5 sigma clip of one.
+_MAD_TO_SIGMA = 1.4826
 _CLIP = 3.5
 _CLIP_VAR_KEPT = 0.99389  # 1 - 2c phi(c) / (2 Phi(c) - 1) at c = 3.5
 
@@ -142,11 +143,44 @@ class Background:
     tile: int
     sigma: float
 
+    def _padded(self) -> np.ndarray:
+        """The level grid with one tile of linear extrapolation on every side."""
+        lv = self.level
+        if lv.shape[1] > 1:
+            lv = np.hstack([2 * lv[:, :1] - lv[:, 1:2], lv, 2 * lv[:, -1:] - lv[:, -2:-1]])
+        else:
+            lv = np.hstack([lv, lv, lv])
+        if lv.shape[0] > 1:
+            lv = np.vstack([2 * lv[:1] - lv[1:2], lv, 2 * lv[-1:] - lv[-2:-1]])
+        else:
+            lv = np.vstack([lv, lv, lv])
+        return lv
+
     def at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Background level at integer pixel positions."""
-        ty = np.minimum(y // self.tile, self.level.shape[0] - 1)
-        tx = np.minimum(x // self.tile, self.level.shape[1] - 1)
-        return self.level[ty, tx]
+        """Background level at pixel positions: bilinear between tile centres, linear beyond."""
+        lv = self._padded()
+        ny, nx = lv.shape
+        fx = np.minimum(np.maximum((np.asarray(x) + 0.5) / self.tile + 0.5, 0.0), nx - 1.0)
+        fy = np.minimum(np.maximum((np.asarray(y) + 0.5) / self.tile + 0.5, 0.0), ny - 1.0)
+        x0 = np.minimum(fx.astype(np.int64), nx - 2)
+        y0 = np.minimum(fy.astype(np.int64), ny - 2)
+        wx = fx - x0
+        wy = fy - y0
+        top = lv[y0, x0] * (1 - wx) + lv[y0, x0 + 1] * wx
+        bottom = lv[y0 + 1, x0] * (1 - wx) + lv[y0 + 1, x0 + 1] * wx
+        return top * (1 - wy) + bottom * wy
+
+    def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:
+        """Per-pixel level + k sigma as :meth:`at` gives it (float32, ``shape``)."""
+        lv = self._padded()
+        ny, nx = lv.shape
+        full = cv2.resize(
+            (lv + k * self.sigma).astype(np.float32),
+            (nx * self.tile, ny * self.tile),
+            interpolation=cv2.INTER_LINEAR,
+        )
+        t = self.tile
+        return full[t : t + shape[0], t : t + shape[1]]
 
 
 def estimate_background(
@@ -155,14 +189,25 @@ def estimate_background(
     """Robust per-tile background and global noise sigma from a sparse pixel sample.
 
     Every ``step``-th pixel of every ``step``-th row is sampled (for 2048x2048 and
-    step 32: 4096 pixels), so the cost does not grow with the frame. Spots and
-    glints cover few samples and are rejected by a median / quantile-spread
-    start and a +-3.5 sigma clip; the clipped mean per tile is an unbiased, non-integer level
-    even for mono8 data, which matters because the false-alarm rate depends on
-    the distance from background to threshold in sigma.
+    step 32: 4096 pixels), so the cost does not grow with the frame. The noise
+    sigma comes from the differences of horizontally adjacent pixels (divided by
+    sqrt 2), which a background gradient or vignetting does not inflate; the
+    level of each tile is the interquartile mean of its samples, an unbiased,
+    non-integer level even for mono8 data (the false-alarm rate depends on the
+    distance from background to threshold in sigma) and robust to the few
+    samples that fall on spots or glints.
     """
     ts = max(1, tile // step)
-    s = image[step // 2 :: step, step // 2 :: step].astype(np.float32)
+    o = step // 2
+    s1 = image[o::step, o + 1 :: step].astype(np.float32)
+    s = image[o::step, o::step].astype(np.float32)
+    d = (s1 - s[:, : s1.shape[1]]).ravel()
+    # MAD start, then a clipped standard deviation. Integer data with little
+    # noise can give a MAD of 0; the clip then starts from 0.5 DN.
+    sd = max(_MAD_TO_SIGMA * float(np.median(np.abs(d))), 0.5 * np.sqrt(2.0))
+    inside = d[np.abs(d) < _CLIP * sd]
+    var = float(np.dot(inside, inside) / inside.size) if inside.size else 0.0
+    sigma = max(float(np.sqrt(var / _CLIP_VAR_KEPT / 2.0)), min_noise, 1e-6)
     sh, sw = s.shape
     ty, tx = -(-sh // ts), -(-sw // ts)
     if ty * ts != sh or tx * ts != sw:
@@ -171,18 +216,10 @@ def estimate_background(
         s.reshape(ty, ts, tx, ts).transpose(0, 2, 1, 3).reshape(ty, tx, ts * ts), axis=2
     )
     n = blocks.shape[2]
-    med = blocks[:, :, n // 2]
-    # Start: the median over tiles of each tile's 16-84 % spread (robust to a few bright tiles).
-    spread = 0.5 * (blocks[:, :, (84 * n) // 100] - blocks[:, :, (16 * n) // 100])
-    # Integer data with little noise can give a spread of 0; the clip then starts from 1 DN.
-    sigma = max(float(np.median(spread)), 1.0, min_noise)
-    keep = np.abs(blocks - med[:, :, None]) < _CLIP * sigma
-    cnt = keep.sum(axis=2)
-    mean = np.where(cnt > 0, (blocks * keep).sum(axis=2) / np.maximum(cnt, 1), med)
-    r = (blocks - mean[:, :, None])[keep]
-    var = float(np.dot(r, r) / r.size) if r.size else 0.0
-    sigma = max(float(np.sqrt(var / _CLIP_VAR_KEPT)), min_noise, 1e-6)
-    return Background(level=mean, tile=ts * step, sigma=float(sigma))
+    # Interquartile mean: robust to a few bright samples, unbiased and not
+    # integer-valued for noise, and the centre value of a tile with a gradient.
+    level = blocks[:, :, n // 4 : n - n // 4].mean(axis=2)
+    return Background(level=level, tile=ts * step, sigma=float(sigma))
 
 
 def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
@@ -432,7 +469,6 @@ class SpotDetector:
             level = float(tile_thr.min())
         if level >= top:
             return Detections.empty()
-        # The one full-resolution pass: strictly above an integer level.
         # The output buffer is reused: a fresh 4 MB array per frame costs page faults.
         if (
             self._binary is None
@@ -440,21 +476,23 @@ class SpotDetector:
             or self._binary.dtype != img.dtype
         ):
             self._binary = np.empty_like(img)
-        _, binary = cv2.threshold(
-            img, int(np.floor(level)), top, cv2.THRESH_BINARY, dst=self._binary
-        )
+        if tile_thr is not None and tile_thr.max() - level > bg.sigma:
+            # A background gradient (sky glow, vignetting): compare with a per-pixel
+            # level instead of one; pixels are integers, so > T is > floor(T).
+            thr = np.floor(bg.threshold_map(img.shape, p.threshold_sigma))
+            np.minimum(thr, top, out=thr)
+            binary = cv2.compare(img, thr.astype(img.dtype), cv2.CMP_GT)
+        else:
+            # The one full-resolution pass: strictly above an integer level.
+            _, binary = cv2.threshold(
+                img, int(np.floor(level)), top, cv2.THRESH_BINARY, dst=self._binary
+            )
         nz = cv2.findNonZero(binary)
         if nz is None:
             return Detections.empty()
         xy = nz.reshape(-1, 2)
         x, y = xy[:, 0], xy[:, 1]
         val = img[y, x]
-        if tile_thr is not None and tile_thr.max() - level > bg.sigma:
-            # Tiles clearly brighter than the darkest get their own level (local
-            # background); a spread under 1 sigma only lets a few more noise
-            # pixels through, which the peak test removes.
-            keep = val > bg.at(x, y) + p.threshold_sigma * bg.sigma
-            x, y, val = x[keep], y[keep], val[keep]
         if x.size == 0:
             return Detections.empty()
         if x.size > 0.25 * img.size and not self._flood_warned:
@@ -604,8 +642,10 @@ class SpotDetector:
             nb = np.maximum(b.sum(axis=(1, 2)), 1)
             dx = (b.sum(axis=1) * ox).sum(axis=1) / nb
             dy = (b.sum(axis=2) * oy).sum(axis=1) / nb
-        ok &= np.isfinite(dx) & np.isfinite(dy)
         flux = g.sum(axis=(1, 2))
+        # A spot adds light: a window darker than its border on the whole (a
+        # compression artefact, the edge of a bright region) is not one.
+        ok &= np.isfinite(dx) & np.isfinite(dy) & (flux > 0)
         idx = np.flatnonzero(ok)
         if idx.size > p.max_spots:
             idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]

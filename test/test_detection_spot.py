@@ -1,0 +1,265 @@
+"""The IR spot detector: sub-pixel accuracy, recall, false alarms, shape limits and ROI mode.
+
+Frames are rendered with pixel-integrated Gaussian spots of known centre
+(render_helpers), so errors are measured against exact truth. Peak SNR is the
+brightest pixel of a spot over the noise sigma.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from render_helpers import add_spots, match, noise_frame, quantise, random_centres
+
+from uav_camera_array.detection import SpotDetector, SpotParams, make_detector
+from uav_camera_array.detection.spot import cluster_points, estimate_background
+
+
+def _spot_frames(
+    seed, n_frames, n_spots, shape, sigma, snr, background=1000.0, noise=10.0, dtype=np.uint16
+):
+    rng = np.random.default_rng(seed)
+    frames, truths = [], []
+    for _ in range(n_frames):
+        c = random_centres(rng, n_spots, shape, 20, 30)
+        fr = noise_frame(rng, shape, background, noise)
+        s = sigma(rng, len(c)) if callable(sigma) else sigma
+        add_spots(fr, c, s, snr * noise)
+        frames.append(quantise(fr, dtype))
+        truths.append(c)
+    return frames, truths
+
+
+def _errors(detector, frames, truths, radius=2.0):
+    errs, missed, extra = [], 0, 0
+    for f, c in zip(frames, truths):
+        d = detector.detect(f)
+        idx, unmatched = match(d.uv, c, radius)
+        ok = idx >= 0
+        errs.append(d.uv[idx[ok]] - c[ok])
+        missed += int((~ok).sum())
+        extra += int(unmatched.sum())
+    return np.concatenate(errs), missed, extra
+
+
+@pytest.mark.parametrize("sigma", [0.8, 1.5, 3.0])
+def test_subpixel_centre_rms_and_bias_at_snr_20(sigma):
+    # 240 spots: the standard error of the mean is ~0.04 / sqrt(240) = 0.0026 px, so
+    # a bias of 0.01 px would show; the Cramer-Rao bound per axis at SNR 20 is ~0.04 px.
+    frames, truths = _spot_frames(1, 8, 30, (384, 384), sigma, 20.0)
+    e, missed, extra = _errors(SpotDetector(), frames, truths)
+    assert missed == 0 and extra == 0
+    rms = np.sqrt((e**2).mean(axis=0))
+    assert (rms <= 0.05).all(), rms
+    assert (np.abs(e.mean(axis=0)) <= 0.01).all(), e.mean(axis=0)
+
+
+def test_matched_centroid_beats_paper_and_binary_moment_centroids():
+    frames, truths = _spot_frames(2, 6, 30, (384, 384), 1.5, 20.0)
+    rms = {}
+    for method in ("gaussian", "threshold", "moment"):
+        e, missed, _ = _errors(SpotDetector(SpotParams(centroid=method)), frames, truths)
+        assert missed == 0
+        rms[method] = float(np.sqrt((e**2).mean()))
+    assert rms["gaussian"] < rms["threshold"] < rms["moment"]
+    assert rms["threshold"] < 0.1  # eqs. 1-3 are sub-pixel too
+    assert rms["moment"] > 2 * rms["gaussian"]
+
+
+def test_recall_at_peak_snr_10_over_psf_widths():
+    # 400 spots with sigma 0.8-3 px on mono8 noise: >= 99.5 % allows 2 misses.
+    frames, truths = _spot_frames(
+        3,
+        10,
+        40,
+        (768, 768),
+        lambda rng, n: rng.uniform(0.8, 3.0, n),
+        10.0,
+        background=20.0,
+        noise=2.0,
+        dtype=np.uint8,
+    )
+    _, missed, extra = _errors(SpotDetector(), frames, truths)
+    assert missed <= 2
+    assert extra == 0
+
+
+def test_pure_sensor_noise_gives_almost_no_false_spots():
+    # 10 frames of 2048x2048: a rate of 0.01/frame would be 0.1 expected; the
+    # detector's own rate (peak >= 6 sigma and a neighbour >= 4 sigma) is ~1e-6.
+    rng = np.random.default_rng(4)
+    det = SpotDetector()
+    false = sum(
+        len(det.detect(quantise(noise_frame(rng, (2048, 2048), 20.0, 2.0)))) for _ in range(10)
+    )
+    assert false <= 0.01 * 10
+
+
+def test_noise_estimate_is_unbiased_on_mono8():
+    rng = np.random.default_rng(5)
+    img = quantise(noise_frame(rng, (1024, 1024), 30.0, 2.0))
+    bg = estimate_background(img, 256, 32)
+    # Quantisation adds 1/12 DN^2; ~1000 sample differences give ~2 % standard error.
+    assert bg.sigma == pytest.approx(np.sqrt(4.0 + 1 / 12), rel=0.06)
+    # Interquartile mean of 64 samples per tile: standard error ~1.2 sigma / 8 = 0.3 DN.
+    assert np.abs(bg.level - 30.0).max() < 4 * 0.3
+    assert abs(bg.level.mean() - 30.0) < 4 * 0.3 / 4  # 16 tiles
+
+
+def test_isolated_hot_pixels_are_not_spots():
+    rng = np.random.default_rng(6)
+    fr = noise_frame(rng, (512, 512), 20.0, 2.0)
+    hot = rng.integers(10, 500, (40, 2))
+    fr[hot[:, 1], hot[:, 0]] = 250.0
+    assert len(SpotDetector().detect(quantise(fr))) == 0
+
+
+def test_glint_larger_than_max_area_is_rejected():
+    rng = np.random.default_rng(7)
+    fr = noise_frame(rng, (512, 512), 20.0, 2.0)
+    yy, xx = np.mgrid[0:512, 0:512]
+    fr[(xx - 150) ** 2 + (yy - 150) ** 2 < 30**2] = 255.0  # sun glint: ~2800 px
+    add_spots(fr, [[400.3, 400.7]], 1.2, 100.0)
+    d = SpotDetector(SpotParams(max_area=1000)).detect(quantise(fr))
+    assert len(d) == 1
+    assert np.allclose(d.uv[0], [400.3, 400.7], atol=0.1)
+
+
+def test_streak_is_rejected_by_the_elongation_limit():
+    rng = np.random.default_rng(8)
+    fr = noise_frame(rng, (256, 256), 20.0, 2.0)
+    for x in np.arange(60.0, 110.0, 0.5):
+        add_spots(fr, [[x, 128.0]], 1.0, 8.0)
+    add_spots(fr, [[200.4, 60.6]], 1.2, 100.0)
+    d = SpotDetector().detect(quantise(fr))
+    assert len(d) == 1 and np.allclose(d.uv[0], [200.4, 60.6], atol=0.1)
+
+
+def test_fragments_closer_than_the_clustering_window_are_one_candidate():
+    # Eq. 4: pixels closer than J merge; clusters further apart stay separate.
+    x = np.array([10, 11, 13, 40, 41])
+    y = np.array([10, 10, 11, 10, 10])
+    label = cluster_points(x, y, 3.0)
+    assert label[0] == label[1] == label[2]
+    assert label[3] == label[4] != label[0]
+    assert len(np.unique(cluster_points(x, y, 1.0))) == 3  # J = 1 px: only touching pixels
+
+
+def test_two_lamps_far_apart_are_two_detections_and_close_ones_one():
+    rng = np.random.default_rng(9)
+    fr = noise_frame(rng, (256, 256), 20.0, 2.0)
+    add_spots(fr, [[60.0, 60.0], [61.5, 60.0], [180.0, 180.0]], 1.0, 100.0)
+    d = SpotDetector().detect(quantise(fr))
+    assert len(d) == 2
+
+
+def test_adaptive_threshold_follows_a_background_gradient():
+    rng = np.random.default_rng(10)
+    shape = (768, 768)
+    c = random_centres(rng, 30, shape, 20, 40)
+    fr = noise_frame(rng, shape, 0.0, 2.0) + np.linspace(20.0, 150.0, shape[1])[None, :]
+    add_spots(fr, c, 1.2, 12 * 2.0)
+    d = SpotDetector().detect(quantise(fr))
+    idx, extra = match(d.uv, c, 2.0)
+    assert (idx >= 0).all() and not extra.any()
+
+
+def test_mono16_gives_the_same_centres_as_mono8():
+    rng = np.random.default_rng(11)
+    fr = noise_frame(rng, (256, 256), 20.0, 2.0)
+    add_spots(fr, [[50.3, 70.8], [180.6, 200.1]], [1.0, 2.0], 80.0)
+    img8 = quantise(fr)
+    d8 = SpotDetector().detect(img8)
+    d16 = SpotDetector().detect(img8.astype(np.uint16) * 256)
+    assert len(d8) == len(d16) == 2
+    order8, order16 = np.argsort(d8.uv[:, 0]), np.argsort(d16.uv[:, 0])
+    assert np.allclose(d8.uv[order8], d16.uv[order16], atol=1e-6)
+
+
+def test_fixed_threshold_keeps_only_spots_above_it():
+    rng = np.random.default_rng(12)
+    fr = noise_frame(rng, (256, 256), 20.0, 2.0)
+    add_spots(fr, [[60.0, 60.0]], 1.2, 100.0)  # peak 120 DN
+    add_spots(fr, [[180.0, 180.0]], 1.2, 30.0)  # peak 50 DN
+    d = SpotDetector(SpotParams(threshold=80.0)).detect(quantise(fr))
+    assert len(d) == 1 and np.allclose(d.uv[0], [60.0, 60.0], atol=0.1)
+
+
+def test_spot_at_the_image_border_is_found():
+    rng = np.random.default_rng(13)
+    fr = noise_frame(rng, (128, 128), 20.0, 2.0)
+    add_spots(fr, [[2.2, 64.4], [125.5, 3.1]], 1.0, 100.0)
+    d = SpotDetector().detect(quantise(fr))
+    idx, _ = match(d.uv, [[2.2, 64.4], [125.5, 3.1]], 0.5)
+    assert (idx >= 0).all()
+
+
+# --------------------------------------------------------------------------- ROI mode
+
+
+def _roi_scene(seed=14, n=6):
+    frames, truths = _spot_frames(
+        seed, 1, n, (512, 512), 1.5, 30.0, background=20.0, noise=2.0, dtype=np.uint8
+    )
+    return frames[0], truths[0]
+
+
+def test_roi_mode_finds_predicted_spots_exactly_as_full_frame():
+    img, truth = _roi_scene()
+    det = SpotDetector(SpotParams(full_frame_interval=100))
+    full = det.detect(img)
+    assert det.last_full_frame
+    pred = truth + np.random.default_rng(0).normal(0, 2.0, truth.shape)
+    roi = det.detect(img, pred)
+    assert not det.last_full_frame
+    assert len(roi) == len(full) == len(truth)
+    a, b = np.lexsort(full.uv.T), np.lexsort(roi.uv.T)
+    assert np.allclose(full.uv[a], roi.uv[b], atol=1e-9)
+
+
+def test_roi_mode_searches_the_full_frame_every_n_frames():
+    img, truth = _roi_scene()
+    det = SpotDetector(SpotParams(full_frame_interval=3))
+    pattern = []
+    for _ in range(7):
+        det.detect(img, truth)
+        pattern.append(det.last_full_frame)
+    assert pattern == [True, False, False, True, False, False, True]
+
+
+def test_roi_mode_falls_back_to_full_frame_when_a_target_is_lost():
+    img, truth = _roi_scene()
+    det = SpotDetector(SpotParams(full_frame_interval=100))
+    det.detect(img)
+    pred = np.vstack([truth, [[300.0, 20.0]]])  # nothing there
+    found = det.detect(img, pred)
+    assert det.last_full_frame
+    assert len(found) == len(truth)
+
+
+def test_roi_mode_sees_a_new_target_at_the_next_full_search():
+    img, truth = _roi_scene()
+    rng = np.random.default_rng(15)
+    fr = noise_frame(rng, img.shape, 20.0, 2.0)
+    add_spots(fr, truth, 1.5, 60.0)
+    add_spots(fr, [[450.5, 450.5]], 1.5, 60.0)  # a new lamp, not predicted
+    new = quantise(fr)
+    det = SpotDetector(SpotParams(full_frame_interval=2))
+    det.detect(img)
+    assert len(det.detect(new, truth)) == len(truth)  # ROI: only the predicted ones
+    assert len(det.detect(new, truth)) == len(truth) + 1  # full frame again
+
+
+def test_predictions_outside_the_image_or_nan_are_ignored():
+    img, truth = _roi_scene()
+    det = SpotDetector(SpotParams(full_frame_interval=100))
+    det.detect(img)
+    pred = np.vstack([truth[:2], [[-50.0, 10.0], [10.0, 9000.0], [np.nan, 3.0]]])
+    found = det.detect(img, pred)
+    assert not det.last_full_frame
+    assert len(found) == 2
+
+
+def test_factory_builds_the_configured_spot_detector():
+    det = make_detector({"method": "spot", "spot": {"peak_sigma": 8.0}})
+    assert isinstance(det, SpotDetector) and det.params.peak_sigma == 8.0

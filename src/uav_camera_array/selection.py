@@ -19,6 +19,12 @@ policies (``selection.policy``):
     ``approach.max_distance`` from the path are not candidates. For a landing
     aid that must follow the aircraft on final and ignore others in the circuit.
 
+Under ``longest`` and ``approach`` a track is a candidate only once it has
+moved ``min_travel`` metres from where it was confirmed: a runway light or a
+reflection triangulates as consistently as a UAV, and is older than any
+arriving aircraft, but it never moves. (A UAV already hovering when tracking
+starts needs ``min_travel: 0`` or the ``id`` policy.)
+
 Hysteresis keeps the choice from flapping between two tracks:
 
 * the current target is kept while it is present, and for ``hold_time``
@@ -91,6 +97,14 @@ class SelectionParams:
     target_id: int = param(
         -1, "track id published under policy 'id' (-1: none)", min=-1, dynamic=True
     )
+    min_travel: float = param(
+        2.0,
+        "policies longest/approach: a track becomes a candidate once it has moved this far "
+        "from where it was confirmed, m (0: at once); keeps static lights and reflections "
+        "off /uav/pose",
+        min=0.0,
+        dynamic=True,
+    )
     hold_time: float = param(
         1.0,
         "keep the current target this long after it leaves the confirmed set, s",
@@ -143,6 +157,8 @@ class TargetSelector:
         self.target_id: int | None = None
         self._first_confirmed: dict[int, float] = {}
         self._last_seen: dict[int, float] = {}
+        self._origin: dict[int, np.ndarray] = {}  # position where each track was first confirmed
+        self._moved: set[int] = set()  # tracks that have travelled min_travel
         self._challenger: tuple[int, float] | None = None  # (id, since stamp)
         self._last_stamp: float | None = None
         self.switches = 0
@@ -162,6 +178,8 @@ class TargetSelector:
         self.target_id = None
         self._first_confirmed.clear()
         self._last_seen.clear()
+        self._origin.clear()
+        self._moved.clear()
         self._challenger = None
         self._last_stamp = None
 
@@ -177,15 +195,23 @@ class TargetSelector:
             self.reset()  # time jumped back (bag loop, sim restart)
         self._last_stamp = stamp
         confirmed = {t.track_id: t for t in tracks.confirmed()}
-        for tid in confirmed:
+        for tid, t in confirmed.items():
             self._first_confirmed.setdefault(tid, stamp)
             self._last_seen[tid] = stamp
+            origin = self._origin.setdefault(tid, t.position)
+            if (
+                tid not in self._moved
+                and np.linalg.norm(t.position - origin) >= self.params.min_travel
+            ):
+                self._moved.add(tid)
         self._forget_old(stamp)
 
         p = self.params
         if p.policy == "id":
             self.target_id = p.target_id if p.target_id in confirmed else None
             return confirmed.get(p.target_id)
+        # A ground light or a reflection triangulates as well as a UAV but never moves.
+        confirmed = {tid: t for tid, t in confirmed.items() if tid in self._moved}
 
         current = self.target_id
         if current is not None and current not in confirmed:
@@ -248,3 +274,5 @@ class TargetSelector:
         for tid in [t for t, last in self._last_seen.items() if stamp - last > horizon]:
             self._last_seen.pop(tid, None)
             self._first_confirmed.pop(tid, None)
+            self._origin.pop(tid, None)
+            self._moved.discard(tid)

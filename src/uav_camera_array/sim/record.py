@@ -5,7 +5,8 @@ Output layout (``BAG`` is the ``-o`` directory)::
     BAG/metadata.yaml, BAG/BAG.mcap      the rosbag2 (``ros2 bag info BAG``)
     BAG/calib/<camera>.yaml, extrinsics.yaml   the true calibration
     BAG/truth.csv                        stamp,track_id,x,y,z,vx,vy,vz
-    BAG/truth_pixels.csv                 stamp,camera,track_id,u,v (each frame's true image positions)
+    BAG/truth_pixels.csv                 stamp,camera,track_id,u,v: each frame's true image
+                                         positions (stamp: the image's header stamp)
     BAG/scenario.yaml                    the scenario it was made from
 
 Topics: ``/<camera>/image_raw/compressed`` (``CompressedImage``, PNG) or
@@ -183,24 +184,27 @@ def simulate(
         save_rig(out / "calib", rig)
         if scenario.source and Path(scenario.source).is_file():
             shutil.copyfile(scenario.source, out / "scenario.yaml")
-        pixel_file = open(out / "truth_pixels.csv", "w", newline="")
-        pixels = csv.writer(pixel_file, lineterminator="\n")
-        pixels.writerow(("stamp", "camera", "track_id", "u", "v"))
+
         # Messages wait here in log-time order until their (threaded) encoding is done.
         pending: deque[tuple[float, str, Future | bytes | memoryview]] = deque()
         in_flight = 2 * max(1, workers)
 
         def drain(limit: int) -> None:
-            while pending and (
-                len(pending) > limit
-                or not isinstance(pending[0][2], Future)
-                or pending[0][2].done()
-            ):
+            """Write the head of the queue while it is ready, or while more than
+            ``limit`` encodings are outstanding (then wait for the oldest)."""
+            while pending:
+                head = pending[0][2]
+                if isinstance(head, Future) and not head.done():
+                    if sum(isinstance(p[2], Future) for p in pending) <= limit:
+                        return
                 log_t, topic, item = pending.popleft()
                 bag.write(topic, item.result() if isinstance(item, Future) else item, log_t)
 
-        with TruthWriter(out / "truth.csv") as truth, ThreadPoolExecutor(max(1, workers)) as pool, \
+        with open(out / "truth_pixels.csv", "w", newline="") as pixel_file, \
+                TruthWriter(out / "truth.csv") as truth, ThreadPoolExecutor(max(1, workers)) as pool, \
                 Progress("simulate", total=n_frames, unit="frames", force=False) as bar:  # fmt: skip
+            pixels = csv.writer(pixel_file, lineterminator="\n")
+            pixels.writerow(("stamp", "camera", "track_id", "u", "v"))
             if not show_progress:
                 bar.live = False
             for t, kind, ci, k in events:
@@ -243,7 +247,6 @@ def simulate(
                     )
                 bar.update(1, sim_time=t)
             drain(0)
-        pixel_file.close()
     result.wall_time = time.perf_counter() - t_wall
     result.bag_bytes = sum(
         p.stat().st_size for p in out.iterdir() if p.is_file() and p.suffix in (".mcap", ".db3")

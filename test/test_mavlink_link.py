@@ -169,6 +169,18 @@ def test_tcp_peer_closing_the_connection_is_a_fault_not_a_silent_dead_socket():
     link.close()
 
 
+def test_a_message_that_cannot_be_encoded_is_refused_without_dropping_the_link():
+    with AutopilotPeer() as peer:
+        link = Link(LinkParams(connection=f"udpout:127.0.0.1:{peer.port}"))
+        assert link.open()
+        too_big = mavlink2.MAVLink_heartbeat_message(18, 8, 0, 2**40, 4, 3)  # custom_mode is uint32
+        assert not link.send(too_big)
+        assert link.is_open and link.faults == 0 and link.encode_errors == 1
+        assert "cannot encode HEARTBEAT" in link.last_error
+        assert link.send(HEARTBEAT) and peer.wait_for("HEARTBEAT")
+        link.close()
+
+
 def test_missing_serial_device_is_reported_without_raising():
     link = Link(LinkParams(connection="/dev/ttyNO_SUCH_PORT,57600"))
     assert not link.open()

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -179,6 +180,7 @@ class Link:
         self.opens = 0
         self.unsigned_rejected = 0
         self.bad_data = 0
+        self.encode_errors = 0
         self.received = 0
         self._opened_at: float | None = None
         self._next_attempt = 0.0
@@ -318,6 +320,12 @@ class Link:
             if self._key is not None:
                 refresh_timestamp(conn.mav, self._wall())
             conn.mav.send(msg)
+        except (struct.error, OverflowError, TypeError, ValueError) as exc:
+            # A field that does not fit its wire type: this message's fault, not the link's.
+            self.encode_errors += 1
+            self.last_error = f"cannot encode {msg.get_type()}: {_describe(exc)}"
+            log.error("MAVLink %s", self.last_error)
+            return False
         except Exception as exc:  # noqa: BLE001 - a send failure is a link fault, never a crash
             self._fault(f"send failed on {self.params.connection}: {_describe(exc)}", self._clock())
             return False

@@ -488,6 +488,7 @@ class Uplink:
             "signing_key_fingerprint": self._key_fingerprint,
             "unsigned_rejected": link.unsigned_rejected,
             "bad_data": link.bad_data,
+            "encode_errors": link.encode_errors,
         }
         values.update({f"sent_{k}": v for k, v in sorted(c.messages.items())})
         values.update(link.signing_counters())

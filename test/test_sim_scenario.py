@@ -135,3 +135,28 @@ def test_frame_schedule_follows_rate_phase_outages_and_drops():
     assert not s.delivered[(s.exposure >= 0.5) & (s.exposure < 1.0)].any()
     # 1000 frames at 25 % drops: 250 +- 14 (1 sigma) lost, plus the 5 of the outage
     assert abs((~s.delivered).sum() - 255) < 60
+
+
+def test_a_real_calibration_file_can_give_the_lens(tmp_path):
+    from uav_camera_array.calibration.io import save_camera_info
+    from uav_camera_array.camera import Intrinsics
+
+    intr = Intrinsics.create(1280, 1024, 2100.0, 2095.0, 650.2, 508.9, D=[-0.1, 0.05, 0, 0, 0])
+    save_camera_info(tmp_path / "calib" / "cam0.yaml", intr)
+    doc = minimal()
+    cam = doc["cameras"][0]
+    del cam["resolution"], cam["fov_deg"]
+    cam["camera_info"] = "calib/cam0.yaml"
+    sc = parse_scenario(doc, str(tmp_path / "s.yaml"))
+    got = sc.cameras[0].intrinsics
+    assert (got.width, got.height, got.name) == (1280, 1024, "cam0")
+    np.testing.assert_array_equal(got.K, intr.K)
+    cam["fov_deg"] = 40.0
+    with pytest.raises(
+        ScenarioError, match=r"cameras\[0\]\.fov_deg: camera_info already gives the lens"
+    ):
+        parse_scenario(doc, str(tmp_path / "s.yaml"))
+    cam.pop("fov_deg")
+    cam["camera_info"] = "calib/missing.yaml"
+    with pytest.raises(ScenarioError, match=r"cameras\[0\]\.camera_info: .*missing.yaml"):
+        parse_scenario(doc, str(tmp_path / "s.yaml"))

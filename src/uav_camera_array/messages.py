@@ -294,8 +294,9 @@ def image_from_msg(msg: Any) -> np.ndarray:
 
     Image: mono8/mono16 (either byte order, padded rows via ``step``); colour and
     Bayer encodings are converted to grey. CompressedImage: PNG/JPEG/TIFF, plus
-    ``compressedDepth`` PNG (its 12-byte header is skipped). Raises
-    :class:`MessageError` naming the encoding or the inconsistent field.
+    ``compressedDepth`` PNG (its 12-byte header is skipped). A mono8 Image with
+    unpadded rows comes back as a (read-only) view of the message's buffer, with no
+    copy. Raises :class:`MessageError` naming the encoding or the inconsistent field.
     """
     if hasattr(msg, "format") and not hasattr(msg, "encoding"):
         return _compressed_from_msg(msg)

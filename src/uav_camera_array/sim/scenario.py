@@ -20,7 +20,8 @@ The layout (all lengths m, times s, angles deg, world frame ENU)::
       - name: cam0
         model: plumb_bob          # or rational_polynomial, equidistant (fisheye)
         resolution: [1280, 1024]
-        fov_deg: 30               # horizontal; or focal_px, or intrinsics {fx, fy, cx, cy}
+        fov_deg: 30               # horizontal; or focal_px, or intrinsics {fx, fy, cx, cy},
+                                  # or camera_info: calib/cam0.yaml (a real calibration)
         distortion: [k1, k2, p1, p2, k3]
         rate: 30
         position: [-10, 0, 1.5]
@@ -285,6 +286,21 @@ def _numbers(value: Any) -> np.ndarray | None:
 
 
 def _intrinsics(node: _Node, name: str) -> Intrinsics:
+    if node.has("camera_info"):
+        # a real calibration (camera_info YAML), relative to the scenario file
+        for key in ("model", "resolution", "distortion", "fov_deg", "focal_px", "intrinsics"):
+            if node.has(key):
+                raise node.fail(key, "camera_info already gives the lens; drop this field")
+        from ..calibration.io import load_camera_info
+
+        path = Path(node.text("camera_info"))
+        if not path.is_absolute():
+            path = Path(node.source).parent / path
+        try:
+            intr = load_camera_info(path)
+        except UserError as exc:
+            raise node.fail("camera_info", str(exc)) from exc
+        return Intrinsics(intr.width, intr.height, intr.K, intr.model, intr.D, name)
     model = node.text("model", "plumb_bob", choices=MODELS)
     res = node.vector("resolution", 2)
     if np.any(res <= 0) or np.any(res != np.round(res)):

@@ -13,6 +13,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+import scipy.sparse
 from scipy.stats import chi2
 
 from ..config import from_parameters, param
@@ -214,14 +215,14 @@ def triangulate_rays(
         axes[m] = R.T[:2]
     inlier = np.isfinite(d).all(axis=1)
     d = np.where(inlier[:, None], d, 0.0)
+    S = scipy.sparse.csr_matrix((np.ones(M), (point, np.arange(M))), shape=(P, M))
 
     def solve(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         w = w * inlier
         Mi = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
-        A = np.zeros((P, 3, 3))
-        b = np.zeros((P, 3))
-        np.add.at(A, point, w[:, None, None] * Mi)
-        np.add.at(b, point, w[:, None] * (Mi @ C[:, :, None])[..., 0])
+        # Per-point sums as one sparse product (np.add.at is slow on small batches).
+        A = (S @ (w[:, None] * Mi.reshape(M, 9))).reshape(P, 3, 3)
+        b = S @ (w[:, None] * (Mi @ C[:, :, None])[..., 0])
         ok = np.linalg.det(A) > 1e-30
         X = np.full((P, 3), np.nan)
         X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
@@ -256,11 +257,8 @@ def triangulate_rays(
             X, A = solve(f**2 / np.maximum(r, 1e-9) ** 2)
     res, r = errors(X)
     status = np.full(P, OK, np.int64)
-    n_cams = (
-        np.array([np.unique(camera[(point == k) & inlier]).size for k in range(P)])
-        if P
-        else np.zeros(0, int)
-    )
+    pairs = np.unique(point[inlier] * (int(camera.max(initial=0)) + 1) + camera[inlier])
+    n_cams = np.bincount(pairs // (int(camera.max(initial=0)) + 1), minlength=P)
     status[n_cams < p.min_views] = FEW_VIEWS
     depth = np.einsum("ij,ij->i", X[point] - C, d)
     behind = np.bincount(point[inlier & (depth <= 0)], minlength=P) > 0

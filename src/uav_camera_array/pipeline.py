@@ -101,6 +101,8 @@ EXECUTORS = ("thread", "process", "inline")
 # it sets how old the /uav/tracks fed back to the detectors and the associator are,
 # so results do not depend on --workers; 8 keeps two cores busy and memory small.
 MAX_INFLIGHT = 8
+# Raw records read ahead of the replay (bounded: at most this many held).
+PREFETCH = 16
 
 
 class ReplayError(UserError):
@@ -936,8 +938,10 @@ class _ReplayRun:
             bar.live = show
             t_read = time.perf_counter()
             # Raw CDR: image messages are deserialised in the lane that decodes and
-            # detects them, off the thread that reads, associates and tracks.
-            for m in reader.messages(raw=True):
+            # detects them; the file is read (and copied out of its chunks) by a
+            # prefetch thread, so this thread mostly associates and tracks. "read" is
+            # the time this thread waited for the next record.
+            for m in _prefetch(reader.messages(raw=True), PREFETCH):
                 read.add(time.perf_counter() - t_read)
                 stats.messages[m.topic] += 1
                 if m.topic in plan.images:
@@ -1081,6 +1085,57 @@ class _ReplayRun:
         self.outputs.write(
             "/diagnostics", self.msg.diagnostics_to_msg(statuses, stamp, self.types), stamp
         )
+
+
+_END = object()
+
+
+def _prefetch(items: Iterable[Any], depth: int) -> Iterable[Any]:
+    """Iterate ``items`` in a background thread, at most ``depth`` ahead; same order.
+
+    An exception in the producer is re-raised here. Leaving the loop early (an
+    error downstream) stops the producer before the generator finishes, so the
+    source (an open bag) can be closed right after.
+    """
+    import queue
+    import threading
+
+    buf: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        buf.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            buf.put(_END)
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            buf.put(exc)
+
+    worker = threading.Thread(target=produce, name="bag-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = buf.get()
+            if item is _END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():
+            try:
+                buf.get(timeout=0.05)
+            except queue.Empty:
+                pass
+        worker.join()
 
 
 def _count_of(info: Any) -> int:

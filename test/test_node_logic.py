@@ -614,3 +614,77 @@ def test_stream_health_levels():
     now[0] = 10.0
     assert h.status()["level"] == 2 and "no input for 7.5 s" in h.status()["message"]
     assert math.isfinite(h.rate())
+
+
+# --------------------------------------------------------------------------- the whole graph
+
+
+def _node_settings(node: str, node_cls, stage_cls):
+    from uav_camera_array.config import flatten, load_parameters
+
+    values = flatten(load_parameters([REPO / "config"], node))
+    groups = [
+        SettingsGroup(SharedParams, node),
+        SettingsGroup(node_cls, node),
+        SettingsGroup(stage_cls, node),
+    ]
+    return [g.load(values) for g in groups]
+
+
+def test_simulated_cameras_to_pose_with_the_shipped_configuration():
+    """camera_capture (simulator, bundled demo scenario) -> detector -> associator ->
+    tracker, every node on its config/ parameters and every message through CDR.
+
+    The scene has a UAV landing on the glide slope, one circling 50+ m away and a
+    runway light: /uav/pose must follow the landing UAV."""
+    from uav_camera_array.association import AssociationParams
+    from uav_camera_array.calibration.io import load_rig
+    from uav_camera_array.detection import DetectorParams
+    from uav_camera_array.tracking import TrackerStageParams
+
+    sample = REPO / "bags" / "sample"
+    if not (sample / "calib" / "extrinsics.yaml").is_file():
+        pytest.skip("the bundled sample recording is not in this checkout")
+    rig = load_rig(sample / "calib")
+    clock = Clock()
+    capture = CaptureLogic(
+        CaptureParams(sources=(f"sim:{sample / 'scenario.yaml'}",), rate=0.0), rig, TYPES, clock
+    )
+    _, dn, ds = _node_settings("detector", DetectorNodeParams, DetectorParams)
+    _, an, ast = _node_settings("associator", AssociatorNodeParams, AssociationParams)
+    _, tn, ts = _node_settings("tracker", TrackerNodeParams, TrackerStageParams)
+    det = DetectorLogic(rig, rig.names, ds, dn, TYPES, clock)
+    assoc = AssociatorLogic(rig, rig.names, ast, an, TYPES, clock)
+    tracker = TrackerLogic(rig, ts, tn, TYPES, clock)
+    streams = [runner.frames() for runner in capture.runners]
+    heads = [next(s) for s in streams]
+    poses = []
+    for _ in range(3 * 20 * 5):  # 5 s of three 20 Hz cameras, in exposure order
+        i = min(range(len(heads)), key=lambda j: heads[j].stamp)
+        frame, heads[i] = heads[i], next(streams[i])
+        clock.t = frame.stamp
+        for topic, msg in capture.frame_messages(frame):
+            if not topic.endswith("/image_raw"):
+                continue
+            for _, dets in det.on_image(frame.camera, through_dds(msg)):
+                for _, obs in assoc.on_detections(frame.camera, through_dds(dets)):
+                    for out_topic, out in tracker.on_observations(through_dds(obs)):
+                        if out_topic == "/uav/tracks":
+                            assoc.on_tracks(out)
+                            det.on_tracks(out)
+                        elif out_topic == "/uav/pose":
+                            poses.append(out)
+    for s in streams:
+        s.close()
+    assert len(poses) > 50 and det.roi_frames > 0
+    truth_rows = np.loadtxt(sample / "truth.csv", delimiter=",", skiprows=1)
+    for pose in poses[-20:]:
+        # Scenario time = stamp - the node-clock time of scenario t = 0 (the truth's first row).
+        t = M.stamp_from_msg(pose.header) - capture.sim_epoch
+        p = pose.pose.position
+        at = truth_rows[
+            np.isclose(truth_rows[:, 0] - truth_rows[0, 0], round(t * 100) / 100, atol=1e-6)
+        ]
+        dist = {int(r[1]): np.linalg.norm(r[2:5] - [p.x, p.y, p.z]) for r in at}
+        assert min(dist, key=dist.get) == 1, dist  # the landing UAV, not the circling one
+        assert dist[1] < 2.0  # at 150-300 m range; the other UAV and the light are > 50 m off

@@ -188,6 +188,10 @@ class Pacer:
         """The next frame is due at once (after a pause, e.g. a reopen)."""
         self._origin = None
 
+    def anchor(self, clock_time: float, media_time: float = 0.0) -> None:
+        """Fix the origin: ``media_time`` is due at ``clock_time`` (a shared timeline)."""
+        self._origin = (clock_time, media_time)
+
     def due(self, media_time: float) -> float:
         """Wait until ``media_time`` is due; returns its time on the clock."""
         now = self.clock()
@@ -626,7 +630,10 @@ class SimulatorSource:
 
     The images are those ``uav-camera-array simulate`` writes for the same scenario
     (same per-camera random streams); with ``loop`` the flight starts over at its end.
-    Stamps are the node clock at each exposure, like a live camera's.
+    Scenario time 0 is ``epoch`` on the node clock (default: when the source first
+    opens); give every camera of a scenario the same epoch so their relative timing
+    (trigger phases) is the scenario's. A frame's stamp is ``epoch`` + its exposure
+    time + the camera's ``clock_offset``, as in the recorded bags.
     """
 
     def __init__(
@@ -638,8 +645,11 @@ class SimulatorSource:
         stamp_offset: float = 0.0,
         clock: Callable[[], float] = time.time,
         sleep: Callable[[float], None] = time.sleep,
+        epoch: float | None = None,
     ) -> None:
         self.camera = camera
+        self.clock = clock
+        self.epoch = epoch
         self.scenario_path = Path(scenario) if scenario else None
         self.description = f"sim:{self.scenario_path or 'default'}"
         self.loop = loop
@@ -681,8 +691,9 @@ class SimulatorSource:
             "pixel_format": "GREY" if scenario.scene.bits == 8 else "Y16",
             "scenario": str(path),
         }
-        if self._seq:
-            self.pacer.restart()
+        if self.epoch is None:
+            self.epoch = self.clock()
+        self.pacer.anchor(self.epoch, 0.0)
 
     def read(self) -> Frame | None:
         """The next rendered frame when it is due; None at the end unless looping."""
@@ -701,7 +712,7 @@ class SimulatorSource:
         self._k += 1
         pos, _, active = sample(self._trajectories, np.array([t]))
         image, _ = self._renderer.render(t, pos[:, 0], active[:, 0], scenario.uavs)
-        stamp = self.pacer.due(self._offset + t)
+        stamp = self.pacer.due(self._offset + t) + spec.clock_offset
         self._seq += 1
         return Frame(self.camera, to_mono(image), stamp + self.stamp_offset, self._seq)
 
@@ -908,11 +919,14 @@ def make_source(
     clock: Callable[[], float] = time.time,
     sleep: Callable[[float], None] = time.sleep,
     simulator: Callable[[str, str], Source] | None = None,
+    sim_epoch: float | None = None,
 ) -> Source:
     """Build the source a ``sources`` entry names for ``camera``.
 
     ``simulator(camera, scenario)``, if given, builds the simulator sources instead of
-    :class:`SimulatorSource`. Raises :class:`CaptureError` for an unknown source kind.
+    :class:`SimulatorSource`; ``sim_epoch`` is the node-clock time of scenario time 0
+    (shared by a node's simulated cameras). Raises :class:`CaptureError` for an
+    unknown source kind.
     """
     kind, target = parse_source(text)
     if kind == "v4l2":
@@ -948,7 +962,14 @@ def make_source(
     if simulator is not None:
         return simulator(camera, target)
     return SimulatorSource(
-        camera, target or None, params.rate, True, params.stamp_offset, clock, sleep
+        camera,
+        target or None,
+        params.rate,
+        True,
+        params.stamp_offset,
+        clock,
+        sleep,
+        epoch=sim_epoch,
     )
 
 

@@ -235,6 +235,8 @@ class CaptureLogic:
             )
         self.runners = []
         self.health: dict[str, StreamHealth] = {}
+        # Simulated cameras share scenario time 0, so their trigger phases stay the scenario's.
+        self.sim_epoch = clock()
         for cam, text in zip(self.cameras, sources):
             intr = rig[cam].intrinsics
             # A V4L2 size of 0 asks for the calibrated size.
@@ -243,7 +245,9 @@ class CaptureLogic:
                 width=params.width or int(intr.width),
                 height=params.height or int(intr.height),
             )
-            source = make_source(cam, text, own, clock=clock, simulator=simulator)
+            source = make_source(
+                cam, text, own, clock=clock, simulator=simulator, sim_epoch=self.sim_epoch
+            )
             self.runners.append(
                 CameraRunner(cam, source, params.reopen, validate=self._validator(cam))
             )

@@ -8,7 +8,9 @@ then ``<node>.yaml``), and one ``static_transform_publisher`` per camera for
 
 Arguments (``ros2 launch uav_camera_array pipeline.launch.py --show-args``):
 
-* ``calib_dir``, ``config_dir``: default the package's ``share/`` folders;
+* ``calib_dir``, ``config_dir``: default the package's ``share/`` folders (when the
+  only capture sources are the default simulator scenario, the calibration of that
+  scenario, ``share/.../bags/sample/calib``, so a bare launch needs no hardware);
 * ``cameras``: comma-separated subset (default: every calibrated camera);
 * ``use_sim_time``: for bag playback with ``--clock``;
 * ``capture``, ``detect``, ``station``, ``uplink``, ``tf``: which parts run on this
@@ -32,7 +34,10 @@ from launch import LaunchDescription
 PACKAGE = "uav_camera_array"
 
 ARGUMENTS = {
-    "calib_dir": ("", "calibration folder (default: the package's share/calib)"),
+    "calib_dir": (
+        "",
+        "calibration folder (default: share/calib; bags/sample/calib with the default simulator)",
+    ),
     "config_dir": ("", "parameter files folder (default: the package's share/config)"),
     "cameras": ("", "comma-separated cameras to run (default: all in extrinsics.yaml)"),
     "use_sim_time": ("false", "use /clock (bag playback with --clock)"),
@@ -121,10 +126,27 @@ def _static_transforms(calib_dir: str, cameras: list[str], use_sim_time: bool) -
     return out
 
 
+def _default_calib(context, share: str, config_dir: str) -> str:
+    """The package's calib/, or, when this launch captures only from the default
+    simulator scenario (the bundled demo), the calibration of that scenario, so that
+    a bare ``ros2 launch`` runs the whole graph without hardware."""
+    sample = os.path.join(share, "bags", "sample", "calib")
+    if _flag(context, "capture") and os.path.isfile(os.path.join(sample, "extrinsics.yaml")):
+        sources = _list(_text(context, "sources"))
+        if not sources:
+            section = _node_section(
+                os.path.join(config_dir, "camera_capture.yaml"), "camera_capture"
+            )
+            sources = list(section.get("sources") or ["sim"])
+        if all(src.strip() == "sim" for src in sources):
+            return sample
+    return os.path.join(share, "calib")
+
+
 def _launch(context, *args, **kwargs) -> list:
     share = get_package_share_directory(PACKAGE)
-    calib_dir = _text(context, "calib_dir") or os.path.join(share, "calib")
     config_dir = _text(context, "config_dir") or os.path.join(share, "config")
+    calib_dir = _text(context, "calib_dir") or _default_calib(context, share, config_dir)
     use_sim_time = _flag(context, "use_sim_time")
     log_level = _text(context, "log_level") or "info"
     cameras = _list(_text(context, "cameras"))

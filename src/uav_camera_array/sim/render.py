@@ -120,7 +120,8 @@ class CameraRenderer:
             self._sky = self._sky_image()
             self._sigma = np.sqrt(scene.read_noise**2 + scene.gain * self._sky).astype(np.float32)
             self._bank = rng.standard_normal(shape, dtype=np.float32)
-            tex_shape = (max(256, 2 * self.height), max(256, 2 * self.width))
+            # one image-sized periodic tile, stored 2x2 so any offset crops without wrapping
+            tex_shape = (max(256, self.height), max(256, self.width))
             tex = _periodic_texture(tex_shape, scene.cloud_scale, rng)
             # cover fraction -> threshold on the unit-variance texture; soft edges
             thresh = (

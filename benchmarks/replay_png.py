@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import os
 import shutil
 import sys
 import tempfile
@@ -111,10 +112,17 @@ def main() -> int:
         )
         del bufs
         for ex in ("thread", "process"):
+            load0 = os.getloadavg()[0]
             res = run_child(
                 CHILD, root / "bag", root / "calib", root / f"out_{ex}", args.workers, ex
             )
             rep = res["report"]
+            # Other work on the machine slows the wall clock, not the CPU time the
+            # replay needs: CPU seconds per recorded second, with the load it ran under.
+            print(
+                f"  (load average {load0:.1f} -> {os.getloadavg()[0]:.1f}; the replay used "
+                f"{res['cpu_s']:.2f} CPU s = {res['cpu_s'] / rep['duration_s']:.2f} CPU s per recorded s)"
+            )
             fps = n / rep["wall_s"]
             print(
                 f"replay executor={ex} workers={args.workers}: {fps:.0f} frames/s, "

@@ -147,9 +147,11 @@ bag, calib, out, workers, executor = sys.argv[1:6]
 t = time.perf_counter()
 res = replay(bag, calib, out, workers=int(workers), executor=executor, plots=False, progress=False)
 wall = time.perf_counter() - t
-ru_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-ru_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-print(json.dumps({"wall": wall, "report": res.report, "rss_self_kb": ru_self, "rss_children_kb": ru_children}))
+me = resource.getrusage(resource.RUSAGE_SELF)
+kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+cpu = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+print(json.dumps({"wall": wall, "report": res.report, "rss_self_kb": me.ru_maxrss,
+                  "rss_children_kb": kids.ru_maxrss, "cpu_s": cpu}))
 """
 
 READ_CHILD = r"""
@@ -202,10 +204,17 @@ def main() -> int:
             f"{args.seconds / base['wall']:.2f}x real time, peak RSS {base['rss_self_kb'] / 1024:.0f} MB"
         )
         for ex in executors:
+            load0 = os.getloadavg()[0]
             res = run_child(
                 CHILD, root / "bag", root / "calib", root / f"out_{ex}", args.workers, ex
             )
             rep = res["report"]
+            # Other work on the machine slows the wall clock, not the CPU time the
+            # replay needs: CPU seconds per recorded second, with the load it ran under.
+            print(
+                f"  (load average {load0:.1f} -> {os.getloadavg()[0]:.1f}; the replay used "
+                f"{res['cpu_s']:.2f} CPU s = {res['cpu_s'] / rep['duration_s']:.2f} CPU s per recorded s)"
+            )
             rss = res["rss_self_kb"] + (res["rss_children_kb"] if ex == "process" else 0)
             print(
                 f"replay executor={ex} workers={args.workers}: {res['wall']:.2f} s wall, "

@@ -286,6 +286,7 @@ class FrameResult:
     detect_s: float = 0.0
     problem: str | None = None
     message: str = ""
+    frame: Any = None  # the DetectionFrame of ``detections``, when the lane made it
 
 
 class _Lane:
@@ -317,6 +318,8 @@ class _Lane:
 
         Never raises for bad data: the frame comes back with ``problem`` set.
         """
+        from .messages import detections_from_msg
+
         t0 = time.perf_counter()
         msg = data
         if msgtype is not None:
@@ -335,7 +338,10 @@ class _Lane:
         published = self.logic.on_image(camera, msg)
         t2 = time.perf_counter()
         if published:
-            return FrameResult(camera, stamp, published[0][1], t1 - t0, t2 - t1)
+            det = published[0][1]
+            # The CSV row's plain form, made here rather than on the tracking thread.
+            frame = detections_from_msg(det, camera)
+            return FrameResult(camera, stamp, det, t1 - t0, t2 - t1, frame=frame)
         reasons = list(collections.Counter(health.dropped) - before) or ["dropped"]
         return FrameResult(
             camera,
@@ -1019,7 +1025,9 @@ class _ReplayRun:
         stats.stages["deserialize"].add(result.deserialize_s)
         stats.stages["detect"].add(result.detect_s)
         try:
-            frame = msg.detections_from_msg(result.detections, result.camera)
+            frame = result.frame
+            if frame is None:
+                frame = msg.detections_from_msg(result.detections, result.camera)
         except UserError as exc:
             self._bad_message(self.logic.detections_topic(result.camera), str(exc))
             return

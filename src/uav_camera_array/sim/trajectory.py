@@ -9,6 +9,7 @@ derivatives of the positions, so ground truth carries exact velocities.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ def _times(t: float | np.ndarray) -> np.ndarray:
     return np.atleast_1d(np.asarray(t, dtype=np.float64))
 
 
-class Trajectory:
+class Trajectory(ABC):
     """Base: a path defined on ``[start, end]`` (s since scenario start).
 
     Subclasses implement :meth:`_state` for times relative to ``start``; outside the
@@ -57,10 +58,9 @@ class Trajectory:
         t = _times(t)
         return (t >= self.start) & (t <= self.end)
 
-    def _state(
-        self, tau: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - abstract
-        raise TypeError(f"{type(self).__name__} does not define a path")
+    @abstractmethod
+    def _state(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Position and velocity at ``tau`` (N,) seconds after ``start``."""
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,12 @@ tracker:
     initial_speed_sigma: 0.0        # m/s for a newborn track; 0 = max_speed / 2
     min_measurement_sigma: 0.002    # m, floor on the triangulation's per-axis sigma
     report_tentative: false         # publish tentative tracks too
+    # Ground lights (runway edge lights, reflections): a confirmed track standing still
+    # below static_max_z for static_time is deleted and no track is born there again.
+    static_speed: 0.3               # m/s; 0 = off (UAVs that hover low)
+    static_time: 1.0                # s
+    static_max_z: 2.0               # m, world z
+    static_radius: 1.0              # m
     triangulation:
       method: "lm"                  # lm: DLT + Levenberg-Marquardt; rays: weighted ray intersection (fast)
       sigma_px: 0.5                 # px, detection noise; scales the covariance

@@ -234,3 +234,25 @@ def test_ray_triangulation_agrees_with_levenberg_marquardt_within_the_noise():
     # Both estimate the same point; they differ by a small fraction of its uncertainty.
     assert np.all(np.linalg.norm(rays.points - lm.points, axis=1) < 0.3 * sigma)
     np.testing.assert_allclose(np.trace(rays.covariance, axis1=1, axis2=2), sigma**2, rtol=0.25)
+
+
+def test_a_light_standing_on_the_ground_is_dropped_and_not_tracked_again():
+    rng = np.random.default_rng(9)
+    p = TrackingParams(static_speed=0.3, static_time=1.0, static_max_z=2.0)
+    tr = Tracker(p)
+    t = np.arange(150) / 20.0
+    lamp = np.array([-15.0, 0.0, 0.3])
+    out = _run(tr, t, [lamp + rng.normal(0, SIGMA, 3) for _ in t])
+    reported = [k for k, ts in enumerate(out) if ts.tracks]
+    # Confirmed after 3 hits, recognised once a second of hits fits no motion.
+    assert reported and max(reported) <= 2 + 20 + 1
+    assert all(not ts.tracks for ts in out[30:])
+
+
+def test_a_uav_flying_slowly_overhead_is_not_taken_for_a_ground_light():
+    p = TrackingParams(static_speed=0.3, static_time=1.0, static_max_z=2.0)
+    tr = Tracker(p)
+    t = np.arange(150) / 20.0
+    hover = np.array([0.0, 0.0, 20.0])
+    out = _run(tr, t, [hover + [0.01 * k, 0, 0] for k in range(t.size)])
+    assert all(len(ts.tracks) == 1 for ts in out[2:])

@@ -61,3 +61,50 @@ class MissDeleter:
         for track in tracks:
             (dead if self.reason(track) is not None else kept).append(track)
         return kept, dead
+
+
+class StaticClutterMap:
+    """World-fixed lights near the ground (runway edge lights, reflections): found, then ignored.
+
+    A confirmed track whose hits over the last ``static_time`` seconds fit a
+    velocity below ``static_speed`` while it stays below ``max_z`` (world z, m) is
+    not a flying UAV: it is deleted and its position remembered, and no track is
+    born within ``radius`` of a remembered position again. The speed comes from a
+    straight-line fit to the measured points, which over a second is precise to
+    centimetres per second (the filtered velocity, tuned for manoeuvres, is not).
+    ``static_speed = 0`` turns this off (for UAVs that hover near the ground).
+    """
+
+    def __init__(
+        self, static_speed: float, static_time: float, max_z: float, radius: float
+    ) -> None:
+        self.static_speed = float(static_speed)
+        self.static_time = float(static_time)
+        self.max_z = float(max_z)
+        self.radius = float(radius)
+        self.points: list[np.ndarray] = []
+
+    @property
+    def enabled(self) -> bool:
+        return self.static_speed > 0 and self.static_time > 0
+
+    def is_static(self, track: Track) -> bool:
+        """Whether ``track``'s recent hits are a light standing still near the ground."""
+        if not (self.enabled and track.confirmed) or len(track.recent) < 3:
+            return False
+        t = np.array([r[0] for r in track.recent])
+        if t[-1] - t[0] < 0.9 * self.static_time:
+            return False
+        p = np.array([r[1] for r in track.recent])
+        if p[:, 2].mean() > self.max_z:
+            return False
+        dt = t - t.mean()
+        v = (dt @ (p - p.mean(axis=0))) / float(dt @ dt)
+        return float(np.linalg.norm(v)) < self.static_speed
+
+    def add(self, position: np.ndarray) -> None:
+        self.points.append(np.asarray(position, float).copy())
+
+    def array(self) -> np.ndarray:
+        """(L, 3) remembered static positions."""
+        return np.array(self.points).reshape(-1, 3)

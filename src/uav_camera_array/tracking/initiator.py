@@ -99,9 +99,18 @@ class MofNInitiator:
         self._next_id = 1
 
     def initiate(
-        self, stamp: float, points: np.ndarray, covariances: np.ndarray, occupied: np.ndarray
+        self,
+        stamp: float,
+        points: np.ndarray,
+        covariances: np.ndarray,
+        occupied: np.ndarray,
+        forbidden: np.ndarray | None = None,
+        forbidden_radius: float = 0.0,
     ) -> list[Track]:
         """New tentative tracks for ``points`` (M, 3) not within ``birth_exclusion`` of ``occupied`` (K, 3).
+
+        ``forbidden`` (L, 3): places no track may be born within ``forbidden_radius``
+        of (the static clutter map).
 
         The exclusion keeps a second sighting group of an already tracked UAV
         (e.g. a split association) from growing into a duplicate track.
@@ -112,6 +121,9 @@ class MofNInitiator:
         if occupied.shape[0]:
             d = np.linalg.norm(points[:, None, :] - occupied[None, :, :], axis=2)
             keep = d.min(axis=1) > self.birth_exclusion
+        if forbidden is not None and forbidden.shape[0]:
+            d = np.linalg.norm(points[:, None, :] - forbidden[None, :, :], axis=2)
+            keep &= d.min(axis=1) > forbidden_radius
         born = []
         for z, R in zip(points[keep], covariances[keep]):
             P = np.zeros((6, 6))

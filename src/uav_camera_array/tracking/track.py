@@ -25,6 +25,7 @@ class Track:
     stamp: float
     window: deque = field(default_factory=deque)
     history: deque = field(default_factory=deque)
+    recent: deque = field(default_factory=deque)  # (stamp, point) of the hits of the last seconds
     confirmed: bool = False
     hits: int = 1
     misses: int = 0

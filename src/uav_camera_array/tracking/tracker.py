@@ -4,8 +4,9 @@ Each step is a named component (Stone Soup's separation): the
 :class:`~.predictor.ConstantVelocityPredictor`, the
 :class:`~.dataassociator.GNNAssociator` (NIR landing paper eqs. 11-12), the
 :class:`~.updater.KalmanUpdater`, the :class:`~.initiator.MofNInitiator` and the
-:class:`~.deleter.MissDeleter`. :class:`Tracker` is only the loop that calls them;
-swapping a policy is a constructor argument.
+:class:`~.deleter.MissDeleter` (with the :class:`~.deleter.StaticClutterMap` of
+ground lights). :class:`Tracker` is only the loop that calls them; swapping a
+policy is a constructor argument.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from ..config import param
 from ..errors import UserError
 from ..types import TrackSet
 from .dataassociator import METRICS, GNNAssociator
-from .deleter import MissDeleter
+from .deleter import MissDeleter, StaticClutterMap
 from .initiator import MofNInitiator, MotionValidator
 from .predictor import ConstantVelocityPredictor
 from .track import Track
@@ -78,6 +79,19 @@ class TrackingParams:
     report_tentative: bool = param(
         False, "include tentative tracks in the output (confirmed flag False)"
     )
+    static_speed: float = param(
+        0.3,
+        "a confirmed track slower than this (m/s) for static_time below static_max_z is a "
+        "ground light, deleted and ignored from then on (0 = off, for UAVs hovering low)",
+        min=0.0,
+    )
+    static_time: float = param(
+        1.0, "how long (s) a ground light must stand still to be recognised", min=0.0
+    )
+    static_max_z: float = param(2.0, "static lights are looked for below this world z (m)")
+    static_radius: float = param(
+        1.0, "no track is born within this distance (m) of a known ground light", min=0.0
+    )
 
 
 class Tracker:
@@ -92,6 +106,7 @@ class Tracker:
         updater: KalmanUpdater | None = None,
         initiator: MofNInitiator | None = None,
         deleter: MissDeleter | None = None,
+        clutter: StaticClutterMap | None = None,
     ) -> None:
         """Raises TrackingError when the parameters contradict each other (M > N)."""
         p = params or TrackingParams()
@@ -118,6 +133,9 @@ class Tracker:
             p.max_speed,
             p.confirm_hits,
             p.confirm_window,
+        )
+        self.clutter = clutter or StaticClutterMap(
+            p.static_speed, p.static_time, p.static_max_z, p.static_radius
         )
         self.tracks: list[Track] = []
         self.stamp: float | None = None
@@ -155,18 +173,29 @@ class Tracker:
                 track.misses = 0
                 track.last_hit = stamp
                 track.history.append((stamp, z[j].copy(), float(np.sqrt(np.trace(R[j]) / 3.0))))
+                if self.clutter.enabled:
+                    track.recent.append((stamp, z[j].copy()))
             else:
                 track.misses += 1
+            while track.recent and track.recent[0][0] < stamp - self.clutter.static_time:
+                track.recent.popleft()
         self.initiator.confirm(tracks)
         # 4. delete
         kept, dead = self.deleter.delete(tracks)
         kept = [t for t in kept if not self.initiator.implausible(t)]
+        for t in [t for t in kept if self.clutter.is_static(t)]:
+            self.clutter.add(t.x[:3])
+            kept.remove(t)
         self.deleted += len(tracks) - len(kept)
         # 5. initiate from what no track explained
         free = np.ones(z.shape[0], bool)
         free[pi] = False
         occupied = np.array([t.x[:3] for t in kept]).reshape(-1, 3)
-        kept.extend(self.initiator.initiate(stamp, z[free], R[free], occupied))
+        kept.extend(
+            self.initiator.initiate(
+                stamp, z[free], R[free], occupied, self.clutter.array(), self.clutter.radius
+            )
+        )
         self.tracks = kept
         self.stamp = stamp
         return self.track_set()

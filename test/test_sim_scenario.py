@@ -97,6 +97,7 @@ def test_trajectory_kinds_are_chosen_by_key():
         (lambda d: d["uavs"][0].update(waypoints={"points": [[0, 0, 0]], "speed": 1}), r"uavs\[0\]\.waypoints: give exactly one"),
         (lambda d: d["uavs"][0]["circle"].update(radius=0), r"uavs\[0\]\.circle: circle: radius"),
         (lambda d: d["uavs"][0]["circle"].update(speeed=3), r"uavs\[0\]\.circle\.speeed: unknown field"),
+        (lambda d: d.update(calibration_error={"focal": 2}), r"calibration_error\.focal: 2 must be <= 0.5"),
         (lambda d: d.update(scene={"mode": "thermal"}), r"scene\.mode: 'thermal' is not one of nir, visible"),
         (lambda d: d.update(scene={"glints": [{"uv": [1, 2], "flux": 5}]}), r"scene\.glints\[0\]\.camera: an image-fixed"),
         (lambda d: d.update(scene={"glints": [{"uv": [1, 2], "flux": 5, "camera": "cam9"}]}), r"scene\.glints\[0\]\.camera: no camera 'cam9'"),

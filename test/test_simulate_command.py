@@ -176,3 +176,29 @@ def test_bad_scenario_exits_2_naming_the_field(tmp_path, capsys):
     path.write_text(yaml.safe_dump(bad))
     assert main(["simulate", str(path), "-o", str(tmp_path / "x")]) == 2
     assert "bad.yaml: cameras[0].rate: expected a finite number" in capsys.readouterr().err
+
+
+def test_calibration_error_perturbs_the_written_calibration_only(tmp_path, scenario_file, bag):
+    assert not (bag / "calib_true").exists()  # an exact calibration is written once
+    doc = dict(SCENARIO, calibration_error={"position": 0.05, "rotation_deg": 0.1, "focal": 0.01,
+                                            "principal_point": 2.0})  # fmt: skip
+    path = tmp_path / "err.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "err"
+    assert main(["simulate", str(path), "-o", str(out)]) == 0
+    given, true = load_rig(out / "calib"), load_rig(out / "calib_true")
+    sc = load_scenario(path)
+    for spec in sc.cameras:
+        assert true[spec.name].intrinsics == spec.intrinsics
+        g = given[spec.name]
+        d = np.linalg.norm(g.pose.position - spec.pose.position)
+        assert 0 < d < 6 * 0.05 * np.sqrt(3)  # 3-D error of 5 cm per axis: well inside 6 sigma
+        assert 0 < abs(g.intrinsics.fx / spec.intrinsics.fx - 1) < 6 * 0.01
+    # the images are the same as without calibration error: only the files lie
+    with (
+        BagReader(out, topics=["/a/image_raw/compressed"]) as r,
+        BagReader(bag, topics=["/a/image_raw/compressed"]) as r0,
+    ):
+        assert [bytes(m.msg.data) for m in r.messages()] == [
+            bytes(m.msg.data) for m in r0.messages()
+        ]

@@ -3,7 +3,9 @@
 Output layout (``BAG`` is the ``-o`` directory)::
 
     BAG/metadata.yaml, BAG/BAG.mcap      the rosbag2 (``ros2 bag info BAG``)
-    BAG/calib/<camera>.yaml, extrinsics.yaml   the true calibration
+    BAG/calib/<camera>.yaml, extrinsics.yaml   the calibration (the truth, or with the
+                                         scenario's calibration_error; then the truth
+                                         is in BAG/calib_true/)
     BAG/truth.csv                        stamp,track_id,x,y,z,vx,vy,vz
     BAG/truth_pixels.csv                 stamp,camera,track_id,u,v: each frame's true image
                                          positions (stamp: the image's header stamp)
@@ -33,11 +35,12 @@ import numpy as np
 from .. import messages as M
 from ..bagio import BagError, BagWriter
 from ..calibration.io import Rig, save_rig
+from ..camera import Camera, Intrinsics
 from ..csvio import TruthWriter
 from ..progress import Progress
 from ..types import TrackEstimate, TrackSet
 from .render import CameraRenderer
-from .scenario import CameraSpec, Scenario
+from .scenario import CalibrationError, CameraSpec, Scenario
 from .trajectory import sample
 
 TRUTH_TOPIC = "/ground_truth/tracks"
@@ -89,6 +92,34 @@ def frame_schedule(spec: CameraSpec, duration: float, rng: np.random.Generator) 
     for a, b in spec.dark:
         dark |= (exposure >= a) & (exposure < b)
     return FrameSchedule(exposure, delivered, dark)
+
+
+def perturbed_rig(rig: Rig, error: CalibrationError, rng: np.random.Generator) -> Rig:
+    """``rig`` with Gaussian calibration errors (``error`` gives the 1-sigma sizes)."""
+    if not error.any:
+        return rig
+    cams = []
+    for cam in rig.cameras:
+        intr = cam.intrinsics
+        K = intr.K.copy()
+        scale = 1.0 + error.focal * rng.standard_normal()
+        K[0, 0] *= scale
+        K[1, 1] *= scale
+        K[:2, 2] += error.principal_point * rng.standard_normal(2)
+        delta = np.concatenate(
+            [
+                np.radians(error.rotation_deg) * rng.standard_normal(3),
+                error.position * rng.standard_normal(3),
+            ]
+        )
+        cams.append(
+            Camera(
+                cam.name,
+                Intrinsics(intr.width, intr.height, K, intr.model, intr.D, intr.name),
+                cam.pose.perturbed(delta),
+            )
+        )
+    return Rig(cams, rig.frame_id, rig.source)
 
 
 def _encode(
@@ -166,7 +197,10 @@ def simulate(
 
     # Dark NIR frames are sparse: run-length PNG without row filters is smaller and faster.
     png_params = M.PNG_SPARSE if scenario.scene.mode == "nir" else ()
-    rig = Rig([c.camera for c in scenario.cameras])
+    true_rig = Rig([c.camera for c in scenario.cameras])
+    # What the user's calibration says: the truth, or the truth with calibration error.
+    # The bag's CameraInfo and /tf_static carry it too, as a real driver's would.
+    rig = perturbed_rig(true_rig, scenario.calibration_error, np.random.default_rng(seeds[-1]))
     image_topic = "image_raw" if raw_images else "image_raw/compressed"
     with BagWriter(out, storage=storage) as bag:
         for c in scenario.cameras:
@@ -177,11 +211,12 @@ def simulate(
         bag.add_topic("/tf_static", "tf2_msgs/msg/TFMessage")
         bag.write("/tf_static", M.tf_message(M.static_transforms(rig, t0, types), types), t0)
         infos = [
-            M.camera_info_to_msg(c.intrinsics, t0, f"{c.name}_optical", types)
-            for c in scenario.cameras
+            M.camera_info_to_msg(c.intrinsics, t0, f"{c.name}_optical", types) for c in rig.cameras
         ]
 
         save_rig(out / "calib", rig)
+        if scenario.calibration_error.any:
+            save_rig(out / "calib_true", true_rig)
         if scenario.source and Path(scenario.source).is_file():
             shutil.copyfile(scenario.source, out / "scenario.yaml")
 

@@ -15,6 +15,8 @@ The layout (all lengths m, times s, angles deg, world frame ENU)::
     seed: 1
     start_time: 1700000000.0     # ROS time of scenario t = 0
     truth_rate: 100.0            # Hz of /ground_truth/tracks
+    calibration_error: {position: 0.02, rotation_deg: 0.05, focal: 0.002, principal_point: 1.0}
+                                 # 1-sigma errors of the written calib/ (default: exact)
     scene: {mode: nir, background: 3, read_noise: 0.8, psf_sigma: 0.9, ...}
     cameras:
       - name: cam0
@@ -152,6 +154,26 @@ class SceneSpec:
 
 
 @dataclass(frozen=True)
+class CalibrationError:
+    """How wrong the written ``calib/`` is (1-sigma, independent per camera and axis).
+
+    ``position`` m and ``rotation_deg`` on the extrinsics; ``focal`` relative and
+    ``principal_point`` px on the intrinsics. The images stay rendered with the true
+    cameras (also written, to ``calib_true/``), as a real rig is never calibrated
+    perfectly.
+    """
+
+    position: float = 0.0
+    rotation_deg: float = 0.0
+    focal: float = 0.0
+    principal_point: float = 0.0
+
+    @property
+    def any(self) -> bool:
+        return any((self.position, self.rotation_deg, self.focal, self.principal_point))
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A whole simulated flight; ``source`` is the file it came from."""
 
@@ -163,6 +185,7 @@ class Scenario:
     seed: int = 0
     start_time: float = 1_700_000_000.0
     truth_rate: float = 100.0
+    calibration_error: CalibrationError = field(default_factory=CalibrationError)
     description: str = ""
     source: str = ""
 
@@ -500,6 +523,17 @@ def _scene(node: _Node) -> SceneSpec:
     return scene
 
 
+def _calibration_error(node: _Node) -> CalibrationError:
+    err = CalibrationError(
+        position=node.number("position", 0.0, lo=0.0),
+        rotation_deg=node.number("rotation_deg", 0.0, lo=0.0),
+        focal=node.number("focal", 0.0, lo=0.0, hi=0.5),
+        principal_point=node.number("principal_point", 0.0, lo=0.0),
+    )
+    node.check_unknown()
+    return err
+
+
 def parse_scenario(doc: Any, source: str = "scenario") -> Scenario:
     """Build a :class:`Scenario` from a parsed YAML document. Raises :class:`ScenarioError`."""
     root = _Node(doc, "", source)
@@ -534,6 +568,9 @@ def parse_scenario(doc: Any, source: str = "scenario") -> Scenario:
         seed=root.integer("seed", 0),
         start_time=root.number("start_time", 1_700_000_000.0, lo=0.0),
         truth_rate=root.number("truth_rate", 100.0, lo=0.0, open_lo=True),
+        calibration_error=_calibration_error(root.child("calibration_error"))
+        if root.has("calibration_error")
+        else CalibrationError(),
         source=source,
     )
     root.check_unknown()

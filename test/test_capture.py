@@ -281,7 +281,10 @@ def test_a_failing_camera_does_not_hold_up_the_others(tmp_path: Path, video: Pat
     )
     array.start()
     deadline = time.monotonic() + 10.0
-    while array.runners[0].health().state != "finished" and time.monotonic() < deadline:
+    # Until the good camera has finished and the bad one has failed at least once.
+    while time.monotonic() < deadline and not (
+        array.runners[0].health().state == "finished" and array.runners[1].health().last_error
+    ):
         time.sleep(0.01)
     health = {h.camera: h for h in array.health()}
     array.stop()
@@ -428,7 +431,10 @@ def test_simulator_renders_the_scenario_camera_at_its_rate(tmp_path: Path):
     src.open()
     frames = [src.read() for _ in range(25)]  # 1 s at 20 Hz, then it loops
     src.close()
-    assert src.settings["fps"] == 20.0 and (src.settings["width"], src.settings["height"]) == (160, 120)
+    assert src.settings["fps"] == 20.0 and (src.settings["width"], src.settings["height"]) == (
+        160,
+        120,
+    )
     np.testing.assert_allclose(np.diff([f.stamp for f in frames]), 0.05, atol=1e-9)
     # The lamp is the brightest thing in a dark frame.
     assert all(f.image.max() > 10 * max(np.median(f.image), 1) for f in frames)

@@ -825,13 +825,14 @@ class CameraRunner:
         """Frames until the source ends or :meth:`stop` is called; never raises for a
         failing camera (it is reported and retried)."""
         delay = self.params.initial_delay
-        first = True
+        first, failed = True, False
         while not self.stop_event.is_set():
             source = self.source
             opened = False
             try:
                 with self._lock:
-                    self._health.state = "opening" if first else "reopening"
+                    # Retrying after a failure (or a lost camera) is "reopening" throughout.
+                    self._health.state = "opening" if first and not failed else "reopening"
                 source.open()
                 opened = True
                 if self._validate is not None:
@@ -855,6 +856,7 @@ class CameraRunner:
                     yield frame
             except (CaptureError, cv2.error, OSError) as exc:
                 message = str(exc)
+                failed = True
                 log.warning("%s: %s; reopening in %.1f s", self.camera, message, delay)
                 with self._lock:
                     self._health.state = "reopening"

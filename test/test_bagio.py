@@ -195,3 +195,21 @@ def test_storage_files_carry_what_jazzys_storage_plugins_check(tmp_path):
         cols = {row[1] for row in db.execute("PRAGMA table_info(topics)")}
     assert version == 4  # the sqlite3 schema of Jazzy's rosbag2_storage_default_plugins
     assert {"offered_qos_profiles", "type_description_hash"} <= cols
+
+
+def test_writer_names_unknown_types_type_clashes_and_bad_qos(tmp_path):
+    with BagWriter(tmp_path / "bag") as bag:
+        with pytest.raises(BagError, match="/x: unknown message type foo_msgs/msg/Bar"):
+            bag.add_topic("/x", "foo_msgs/msg/Bar")
+        bag.add_topic("/uav/tracks", "sensor_msgs/msg/PointCloud2")
+        bag.add_topic("/uav/tracks", "sensor_msgs/msg/PointCloud2")  # again: a no-op
+        with pytest.raises(
+            BagError, match="/uav/tracks already has type sensor_msgs/msg/PointCloud2"
+        ):
+            bag.add_topic("/uav/tracks", "nav_msgs/msg/Odometry")
+        with pytest.raises(
+            BagError, match="/uav/tracks has type sensor_msgs/msg/PointCloud2, got a"
+        ):
+            bag.write("/uav/tracks", image(1.0), 1.0)
+        with pytest.raises(BagError, match="QoS profile 'fast'"):
+            bag.add_topic("/y", "sensor_msgs/msg/Image", qos="fast")

@@ -202,3 +202,13 @@ def test_calibration_error_perturbs_the_written_calibration_only(tmp_path, scena
         assert [bytes(m.msg.data) for m in r.messages()] == [
             bytes(m.msg.data) for m in r0.messages()
         ]
+
+
+def test_shipped_scenarios_can_be_named_without_a_path(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["simulate", "demo", "-o", str(out), "--duration", "0.2"]) == 0
+    with BagReader(out) as r:
+        assert r.topics["/cam0/image_raw/compressed"].count == 4  # 20 fps for 0.2 s
+    assert main(["simulate", "no_such_flight", "-o", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_flight: no such scenario file or shipped scenario" in err and "demo" in err

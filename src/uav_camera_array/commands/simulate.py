@@ -25,7 +25,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(or raw Image with --raw-images), CameraInfo, /ground_truth/tracks and /tf_static; "
         "plus BAG/calib/ (the true calibration), BAG/truth.csv and BAG/truth_pixels.csv.",
     )
-    parser.add_argument("scenario", type=Path, metavar="SCENARIO.yaml", help="scenario file")
+    parser.add_argument(
+        "scenario", type=Path, metavar="SCENARIO.yaml",
+        help="scenario file, or the name of a shipped one (e.g. demo, runway_landing_2cam)",
+    )  # fmt: skip
     parser.add_argument(
         "-o", "--out", type=Path, required=True, metavar="BAG", help="bag folder to create"
     )
@@ -54,13 +57,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def resolve_scenario(path: Path) -> Path:
+    """``path`` itself if it exists, else the shipped ``config/scenarios/<path>[.yaml]``.
+
+    Raises ScenarioError naming the shipped scenarios when neither exists.
+    """
+    if path.exists() or path.parent != Path("."):
+        return path
+    from ..pipeline import find_data
+
+    folder = find_data("config", "scenarios")
+    if folder is not None:
+        for candidate in (folder / path.name, folder / f"{path.name}.yaml"):
+            if candidate.is_file():
+                return candidate
+        shipped = ", ".join(sorted(p.stem for p in folder.glob("*.yaml")))
+        raise ScenarioError(
+            f"{path}: no such scenario file or shipped scenario (shipped: {shipped})"
+        )
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
     """Simulate; returns 0. Raises ScenarioError / BagError (one-line UserErrors)."""
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(
             f"--duration: expected a positive number of seconds, got {args.duration}"
         )
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(resolve_scenario(args.scenario))
     out: Path = args.out
     if out.exists() and args.force:
         # only ever delete something that is recognisably a bag folder

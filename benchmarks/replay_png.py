@@ -53,7 +53,8 @@ def time_decode(bufs: list, flag: int, threads: int = 1) -> float:
                 cv2.imdecode(b, flag)
         else:
             with cf.ThreadPoolExecutor(threads) as pool:
-                list(pool.map(lambda b: cv2.imdecode(b, flag), bufs, chunksize=8))
+                for _ in pool.map(lambda b: cv2.imdecode(b, flag), bufs):
+                    pass  # results dropped as they come: only the decode is timed
         best = min(best, time.perf_counter() - t)
     return best
 

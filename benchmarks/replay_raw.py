@@ -7,8 +7,9 @@ here with the package's own BagWriter and message conversions: dark NIR-like
 frames (read noise) with the UAV lamps rendered as sub-pixel Gaussian spots at
 their projections through the rig, plus ``/ground_truth/tracks``.
 
-The replay runs in a fresh child process so its peak RSS
-(``resource.getrusage``) is the replay's alone. Baseline measured in the same
+The replay runs in a fresh child process so its peak RSS is the replay's
+alone (``resource.getrusage`` ru_maxrss, capped by ``/proc/self/status`` VmHWM
+because Linux carries ru_maxrss over ``execve`` from the parent). Baseline measured in the same
 run: a bare streaming read of the bag (BagReader + deserialisation, nothing
 else), which bounds what any replay of this bag can reach.
 
@@ -150,7 +151,10 @@ wall = time.perf_counter() - t
 me = resource.getrusage(resource.RUSAGE_SELF)
 kids = resource.getrusage(resource.RUSAGE_CHILDREN)
 cpu = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-print(json.dumps({"wall": wall, "report": res.report, "rss_self_kb": me.ru_maxrss,
+# Linux keeps ru_maxrss across execve (it would report the parent's peak at fork);
+# VmHWM is this process's own high-water mark, also without psutil.
+hwm = int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM")).split()[1])
+print(json.dumps({"wall": wall, "report": res.report, "rss_self_kb": min(hwm, me.ru_maxrss),
                   "rss_children_kb": kids.ru_maxrss, "cpu_s": cpu}))
 """
 
@@ -162,8 +166,9 @@ n = 0
 with BagReader(sys.argv[1]) as r:
     for m in r.messages():
         n += 1
+hwm = int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM")).split()[1])
 print(json.dumps({"wall": time.perf_counter() - t, "messages": n,
-                  "rss_self_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
+                  "rss_self_kb": min(hwm, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)}))
 """
 
 

@@ -136,6 +136,16 @@ def test_frame_schedule_follows_rate_phase_outages_and_drops():
     assert not s.delivered[(s.exposure >= 0.5) & (s.exposure < 1.0)].any()
     # 1000 frames at 25 % drops: 250 +- 14 (1 sigma) lost, plus the 5 of the outage
     assert abs((~s.delivered).sum() - 255) < 60
+    np.testing.assert_array_equal(s.stamp_error, 0.0)
+
+
+def test_stamps_carry_clock_offset_and_stamp_noise():
+    doc = minimal()
+    doc["cameras"][0].update(clock_offset=0.02, stamp_noise=0.003)
+    s = frame_schedule(parse_scenario(doc).cameras[0], 100.0, np.random.default_rng(1))
+    # 1000 stamps: mean to 0.003 / sqrt(1000) ~ 1e-4 s, std to ~2 %
+    assert s.stamp_error.mean() == pytest.approx(0.02, abs=5e-4)
+    assert s.stamp_error.std() == pytest.approx(0.003, rel=0.1)
 
 
 def test_a_real_calibration_file_can_give_the_lens(tmp_path):

@@ -67,11 +67,13 @@ class FrameSchedule:
     exposure: np.ndarray  # (N,) s since scenario start
     delivered: np.ndarray  # (N,) bool: not dropped and not in an outage
     dark: np.ndarray  # (N,) bool
+    stamp_error: np.ndarray  # (N,) s: stamp - exposure (clock offset + stamp noise)
 
 
 def frame_schedule(spec: CameraSpec, duration: float, rng: np.random.Generator) -> FrameSchedule:
     """Exposure times ``phase + k / rate`` with Gaussian ``jitter`` (clipped to 0.4 of a
-    period so frames keep their order), random drops and outage / dark intervals."""
+    period so frames keep their order), random drops, outage / dark intervals and the
+    stamp errors (clock offset, stamp noise)."""
     period = 1.0 / spec.rate
     n = (
         int(np.floor((duration - spec.phase) * spec.rate - 1e-9)) + 1
@@ -91,7 +93,10 @@ def frame_schedule(spec: CameraSpec, duration: float, rng: np.random.Generator) 
     dark = np.zeros(n, dtype=bool)
     for a, b in spec.dark:
         dark |= (exposure >= a) & (exposure < b)
-    return FrameSchedule(exposure, delivered, dark)
+    error = np.full(n, spec.clock_offset)
+    if spec.stamp_noise:
+        error += spec.stamp_noise * rng.standard_normal(n)
+    return FrameSchedule(exposure, delivered, dark, error)
 
 
 def perturbed_rig(rig: Rig, error: CalibrationError, rng: np.random.Generator) -> Rig:
@@ -268,7 +273,7 @@ def simulate(
                 img, uv = renderers[ci].render(
                     t, pos[:, k], act[:, k], scenario.uavs, dark=bool(sched.dark[k])
                 )
-                stamp = t0 + t + spec.clock_offset
+                stamp = t0 + t + float(sched.stamp_error[k])
                 frame_id = f"{spec.name}_optical"
                 drain(in_flight)
                 info = infos[ci]

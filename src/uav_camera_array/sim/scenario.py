@@ -28,7 +28,7 @@ The layout (all lengths m, times s, angles deg, world frame ENU)::
         rate: 30
         position: [-10, 0, 1.5]
         look_at: [0, 300, 30]     # or orientation: [qx, qy, qz, qw]
-        phase: 0.0, clock_offset: 0.0, jitter: 0.0, drop_rate: 0.0
+        phase: 0.0, clock_offset: 0.0, jitter: 0.0, stamp_noise: 0.0, drop_rate: 0.0
         outages: [[12.0, 15.0]]   # no frames at all
         dark: [[20.0, 22.0]]      # frames arrive but show nothing (lens covered)
     uavs:
@@ -68,7 +68,8 @@ class CameraSpec:
     """One simulated camera: its true calibration and its timing behaviour.
 
     Frames are exposed at ``phase + k / rate (+ jitter)`` seconds; the stamp a frame
-    carries is its exposure time plus ``clock_offset`` (an unsynchronised clock).
+    carries is its exposure time plus ``clock_offset`` (an unsynchronised clock) plus
+    Gaussian ``stamp_noise`` (s, a driver stamping on arrival).
     ``drop_rate``: probability that a frame is lost; ``outages``: intervals without
     frames; ``dark``: intervals whose frames show only sensor noise.
     """
@@ -80,6 +81,7 @@ class CameraSpec:
     phase: float = 0.0
     clock_offset: float = 0.0
     jitter: float = 0.0
+    stamp_noise: float = 0.0
     drop_rate: float = 0.0
     outages: tuple[tuple[float, float], ...] = ()
     dark: tuple[tuple[float, float], ...] = ()
@@ -392,6 +394,7 @@ def _camera(node: _Node) -> CameraSpec:
         phase=node.number("phase", 0.0, lo=0.0),
         clock_offset=node.number("clock_offset", 0.0),
         jitter=node.number("jitter", 0.0, lo=0.0),
+        stamp_noise=node.number("stamp_noise", 0.0, lo=0.0),
         drop_rate=node.number("drop_rate", 0.0, lo=0.0, hi=1.0),
         outages=node.intervals("outages"),
         dark=node.intervals("dark"),

@@ -677,10 +677,15 @@ class Associator:
         views = np.where((err <= gate) & finite[:, None], idx, -1)
         X = self._solve(v, views)
         finite = np.isfinite(X).all(axis=1)
-        _, err = self._search(v, np.where(finite[:, None], X, 0.0))
-        sq = np.where(views >= 0, err, 0.0) ** 2
-        n = np.maximum((views >= 0).sum(axis=1), 1)
-        rms = np.sqrt(sq.sum(axis=1) / n)
+        # Errors of the chosen views only (no search needed any more).
+        m = views >= 0
+        d = v.rays[np.arange(v.n)[None, :], np.where(m, views, 0)]  # (S, n, 3)
+        V = np.where(finite[:, None], X, 0.0)[:, None, :] - v.centers[None, :, :]
+        cos = np.einsum("snk,snk->sn", V, d) / np.maximum(np.linalg.norm(V, axis=2), 1e-12)
+        err = v.focal[None, :] * np.sqrt(np.maximum(1.0 - cos**2, 0.0))
+        err[cos <= 0] = np.inf
+        sq = np.where(m, err, 0.0) ** 2
+        rms = np.sqrt(sq.sum(axis=1) / np.maximum(m.sum(axis=1), 1))
         rms[~finite] = np.inf
         return views, X, rms
 

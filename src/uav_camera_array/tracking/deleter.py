@@ -92,6 +92,8 @@ class StaticClutterMap:
         """Whether ``track``'s recent hits are a light standing still near the ground."""
         if not (self.enabled and track.confirmed) or len(track.recent) < 3:
             return False
+        if track.x[2] > self.max_z + 1.0:
+            return False  # flying: the fit below is not needed
         t = np.array([r[0] for r in track.recent])
         if t[-1] - t[0] < 0.9 * self.static_time:
             return False

@@ -688,3 +688,17 @@ def test_simulated_cameras_to_pose_with_the_shipped_configuration():
         dist = {int(r[1]): np.linalg.norm(r[2:5] - [p.x, p.y, p.z]) for r in at}
         assert min(dist, key=dist.get) == 1, dist  # the landing UAV, not the circling one
         assert dist[1] < 2.0  # at 150-300 m range; the other UAV and the light are > 50 m off
+
+
+def test_every_declared_name_is_a_valid_ros_parameter_name():
+    import re
+
+    from uav_camera_array.mavlink.uplink import UplinkParams
+
+    groups = [g for node in NODE_GROUPS.values() for g in node()]
+    groups.append(SettingsGroup(UplinkParams, "mavlink_uplink"))
+    for g in groups:
+        for d in g.declarations:
+            # rcl: tokens of letters, digits and underscores, not starting with a digit, joined by dots
+            assert re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", d.name), d.name
+            assert d.name not in ("use_sim_time", "qos_overrides"), d.name  # rclpy's own

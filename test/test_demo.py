@@ -30,6 +30,11 @@ def test_demo_prints_accuracy_and_where_the_outputs_are(tmp_path, capsys):
     assert str(out / "tracks.csv") in text
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "ok" and report["counts"]["track_ids"] >= 1
+    # Both UAVs of the sample are followed for (nearly) the whole 20 s without an
+    # identity switch: what the README's first command promises a newcomer.
+    ev = report["evaluation"]
+    assert ev["matches"] >= 0.95 * ev["truth_objects"], ev
+    assert ev["id_switches"] == 0, ev
     assert report["plots"] and all(Path(p).is_file() for p in report["plots"])
 
 

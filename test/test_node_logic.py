@@ -245,9 +245,9 @@ def test_detector_finds_the_spot_in_an_image_message(rig):
     assert frame.stamp == pytest.approx(T0)
     assert len(frame) >= 1
     best = np.min(np.linalg.norm(frame.uv - rig["cam0"].project(p[None]), axis=1))
-    assert (
-        best < 0.2
-    )  # a noise-free 200 DN spot: the centroid is good to a small fraction of a pixel
+    # A noise-free 200 DN spot: the centroid is good to a small fraction of a pixel.
+    assert best < 0.2
+    assert det.statuses()[0]["values"]["detections_per_frame"] == len(frame)
 
 
 def test_detector_drops_an_image_of_the_wrong_size(rig):
@@ -700,5 +700,7 @@ def test_every_declared_name_is_a_valid_ros_parameter_name():
     for g in groups:
         for d in g.declarations:
             # rcl: tokens of letters, digits and underscores, not starting with a digit, joined by dots
-            assert re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", d.name), d.name
+            assert re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", d.name), (
+                d.name
+            )
             assert d.name not in ("use_sim_time", "qos_overrides"), d.name  # rclpy's own

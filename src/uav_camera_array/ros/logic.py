@@ -357,6 +357,7 @@ class DetectorLogic:
         self.health = {c: StreamHealth(f"detector: {c}", hardware_id=c) for c in self.cameras}
         self.tracks: TrackSet | None = None
         self.roi_frames = 0
+        self.detections = dict.fromkeys(self.cameras, 0)  # found, per camera
         self._time = {c: _TimeGuard() for c in self.cameras}
 
     def configure(self, node_params: DetectorNodeParams, detector_params: Any = None) -> None:
@@ -414,13 +415,20 @@ class DetectorLogic:
             if predicted is not None:
                 self.roi_frames += 1
             detections = self.detectors[camera].detect(image, predicted)
+            self.detections[camera] += len(detections)
             frame = DetectionFrame(camera, stamp, detections)
             out = m.detections_to_msg(frame, optical_frame(camera), self.types)
         health.done(sw.seconds, _latency(self.clock, stamp))
         return [(detections_topic(camera), out)]
 
     def statuses(self) -> list[dict[str, Any]]:
-        return [self.health[c].status({"roi_frames": self.roi_frames}) for c in self.cameras]
+        out = []
+        for c in self.cameras:
+            h = self.health[c]
+            per_frame = self.detections[c] / h.published if h.published else 0.0
+            # Many detections per frame means clutter (glints, noise) reaching the associator.
+            out.append(h.status({"roi_frames": self.roi_frames, "detections_per_frame": per_frame}))
+        return out
 
     def diagnostics(self) -> Any:
         return m.diagnostics_to_msg(self.statuses(), max(self.clock(), 0.0), self.types)

@@ -47,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "demo",
         help="replay the bundled sample bag through the whole pipeline and report accuracy "
         "against its ground truth",
+        description="Replay the bundled sample recording (3 NIR cameras, a landing and a "
+        "circling UAV, 20 s; see bags/README.md) exactly as `replay` would, print the "
+        "accuracy against its ground truth (per-axis RMSE, MOTA, identity switches) and "
+        "where the outputs are.",
     )
     parser.add_argument(
         "-o",

@@ -19,12 +19,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the pipeline over a recorded rosbag2 (images or detections); "
         "writes OUT/ tracks, detections, an output bag and a report",
         description="Stream a rosbag2 in stamp order through detection, association and "
-        "triangulation/tracking (the ROS nodes' own stage objects). Images on "
+        "triangulation/tracking with the ROS nodes' own logic and stage objects. Images on "
         "/<camera>/image_raw[/compressed] are re-detected; bags holding /<camera>/detections "
         "skip detection. OUT/ gets tracks.csv, detections.csv, bag/ (every /uav/* topic), "
         "report.json and, with ground truth, the evaluation and its plots.",
     )
-    parser.add_argument("bag", type=Path, metavar="BAG", help="rosbag2 folder (or .mcap/.db3 file)")
+    parser.add_argument(
+        "bag",
+        type=Path,
+        metavar="BAG",
+        help="rosbag2 folder (with metadata.yaml) or ROS 1 .bag file",
+    )
     parser.add_argument(
         "--calib", type=Path, required=True, metavar="DIR", help="calib/ folder of the rig"
     )

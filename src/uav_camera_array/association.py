@@ -8,10 +8,11 @@ Two steps, each its own class:
   tolerance or interpolating each camera's short 2D tracklets to that exposure.
   It streams (``push``/``flush``), waits for a slow camera at most
   ``max_latency`` and never stalls on a camera that went silent.
-- :class:`Associator` finds the multi-view groups of one frame set. For every
-  camera pair the symmetric epipolar transfer error (NIR landing paper eq. 5)
-  fills the matching matrix (eq. 6), solved by the Hungarian algorithm with a
-  gate. Beyond the paper's two cameras, each pairwise match is a seed: its two
+- :class:`Associator` finds the multi-view groups of one frame set. For each
+  seeding camera pair (every pair up to four cameras; beyond, each camera with
+  its ``seed_partners`` widest-baseline partners) the symmetric epipolar
+  transfer error (NIR landing paper eq. 5) fills the matching matrix (eq. 6),
+  solved by the Hungarian algorithm with a gate. Beyond the paper's two cameras, each pairwise match is a seed: its two
   rays are intersected, the point is looked for in every other camera, the
   views found within the reprojection gate join it, and the point is solved
   again from all of them. Seeds from the tracker's predictions join the same

@@ -704,3 +704,20 @@ def test_every_declared_name_is_a_valid_ros_parameter_name():
                 d.name
             )
             assert d.name not in ("use_sim_time", "qos_overrides"), d.name  # rclpy's own
+
+
+def test_the_library_and_the_node_logic_import_without_rclpy():
+    import subprocess
+    import sys
+
+    code = (
+        "import importlib, pkgutil, sys, uav_camera_array\n"
+        "skip = ('_node', '.common')\n"
+        "for m in pkgutil.walk_packages(uav_camera_array.__path__, 'uav_camera_array.'):\n"
+        "    if not m.name.endswith(skip):\n"
+        "        importlib.import_module(m.name)\n"
+        "print(sorted(n for n in sys.modules if n.split('.')[0] in ('rclpy', 'rcl_interfaces')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"

@@ -349,3 +349,10 @@ def test_the_shipped_parameter_file_builds_the_stage(repo_root):
 
     params = load_parameter_files([repo_root / "config" / "associator.yaml"])["associator"]
     assert AssociatorStage(Rig(ring_rig(3)), params).params == AssociationParams()
+
+
+def test_published_predictions_are_moved_to_the_frame_set_stamp_along_their_velocity():
+    stage = AssociatorStage(Rig(ring_rig(2)))
+    stage.set_predictions(1.0, np.array([[0.0, 0.0, 25.0]]), np.array([[10.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(stage.predictions(1.1), [[1.0, 0.0, 25.0]])
+    assert stage.predictions(1.0 + stage.params.prediction_max_age + 0.01) is None

@@ -256,3 +256,13 @@ def test_a_uav_flying_slowly_overhead_is_not_taken_for_a_ground_light():
     hover = np.array([0.0, 0.0, 20.0])
     out = _run(tr, t, [hover + [0.01 * k, 0, 0] for k in range(t.size)])
     assert all(len(ts.tracks) == 1 for ts in out[2:])
+
+
+def test_the_euclidean_metric_of_eq_11_tracks_as_well():
+    rng = np.random.default_rng(10)
+    tr = Tracker(TrackingParams(metric="euclidean", gate_euclidean=0.5))
+    t = np.arange(100) / 30.0
+    truth = np.column_stack([6.0 * t, np.zeros_like(t), np.full_like(t, 20.0)])
+    out = _run(tr, t, truth + rng.normal(0, SIGMA, truth.shape))
+    assert {trk.track_id for ts in out[2:] for trk in ts.tracks} == {1}
+    assert np.linalg.norm(out[-1].tracks[0].position - truth[-1]) < 4 * SIGMA

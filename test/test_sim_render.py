@@ -231,3 +231,22 @@ def test_sixteen_bit_scenes_render_mono16_with_their_own_saturation():
     )
     assert img.dtype == np.uint16 and img.max() == 4095  # a 12-bit sensor in mono16
     assert 30 < np.median(img) < 50
+
+
+def test_very_bright_lamps_bloom_round_not_square():
+    spec = camera()
+    scene = SceneSpec(mode="nir", read_noise=0.0, gain=0.0, psf_sigma=2.0)
+    r = CameraRenderer(spec, scene, np.random.default_rng(16))
+    img, uv = r.render(
+        0.0, np.array([[0.0, 5.0, 0.0]]), np.array([True]), [UavSpec(1, DUMMY, lamp=1e8)]
+    )
+    # 1e8 DN at 100 m is 4e10 DN at 5 m: saturated out to r = sigma sqrt(2 ln(peak / 255)),
+    # ~11.7 px, well beyond a 4-sigma (8 px) window
+    flux, sigma = 1e8 * (100.0 / 5.0) ** 2, 2.0
+    expected = sigma * np.sqrt(2 * np.log(flux / (2 * np.pi * sigma**2) / 255))
+    sat = img >= 255
+    yy, xx = np.nonzero(sat)
+    radii = np.hypot(xx - uv[0, 0], yy - uv[0, 1])
+    assert radii.max() == pytest.approx(expected, abs=1.0)
+    # round: the saturated area is that of a disc, not of a clipped square
+    assert sat.sum() == pytest.approx(np.pi * expected**2, rel=0.1)

@@ -260,8 +260,14 @@ class CameraRenderer:
         self._add_spot(img, u, v, glint.sigma, flux)
 
     def _add_spot(self, img: np.ndarray, u: float, v: float, sigma: float, flux: float) -> None:
-        win = spot_window(u, v, sigma, self.width, self.height)
-        if win is None or flux <= 0:
+        if flux <= 0:
+            return
+        # Far enough out that the tail falls below half a DN: a bright (close) lamp
+        # blooms into a wide saturated disc instead of a clipped square.
+        peak = flux / (2.0 * np.pi * sigma**2)
+        radius = min(max(4.0, float(np.sqrt(2.0 * np.log(max(2.0 * peak, 1.0))))), 60.0)
+        win = spot_window(u, v, sigma, self.width, self.height, radius=radius)
+        if win is None:
             return
         x0, y0, patch = win
         h, w = patch.shape

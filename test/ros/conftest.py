@@ -7,6 +7,7 @@ nothing here imports rclpy at module level.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,8 +35,11 @@ def ros_context():
     """An rclpy context of its own, so each test starts from a clean graph."""
     import rclpy
 
+    # Keep the test graph off the network and away from other ROS systems (and from
+    # another test run on the same machine).
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=10 + os.getpid() % 90)
     yield context
     context.try_shutdown()
 

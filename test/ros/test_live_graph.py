@@ -300,3 +300,27 @@ def test_the_detector_uses_track_predictions_for_roi(executor, rig, calib_dir):
         lambda: det.logic.roi_frames >= 10 or time.monotonic() > t_end, timeout=40.0
     )
     assert det.logic.roi_frames >= 10
+
+
+def test_tracker_broadcasts_the_camera_frames_on_tf_static(executor, rig, calib_dir):
+    from tf2_msgs.msg import TFMessage
+
+    from uav_camera_array.ros.tracker_node import TrackerNode
+
+    ctx = executor.context
+    executor.add(
+        TrackerNode(
+            context=ctx,
+            parameter_overrides=common(calib_dir) + [Parameter("publish_tf", value=True)],
+        )
+    )
+    got = []
+    listener = executor.add(Node("tf_listener", context=ctx))
+    # Transient local: a listener that joins later still gets the latched transforms.
+    listener.create_subscription(TFMessage, "/tf_static", got.append, qos_for("/tf_static"))
+    assert executor.spin_until(lambda: bool(got), timeout=10.0)
+    frames = {t.child_frame_id: t for t in got[-1].transforms}
+    assert set(frames) == {f"{c}_optical" for c in rig.names}
+    t = frames["cam1_optical"].transform.translation
+    np.testing.assert_allclose([t.x, t.y, t.z], rig["cam1"].pose.position, atol=1e-9)
+    assert frames["cam1_optical"].header.frame_id == "map"

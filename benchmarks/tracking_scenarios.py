@@ -12,7 +12,8 @@ on circles that all cross over one point, stacked 1.5 m apart):
   tracks continue from the other three cameras (MOTA and switches printed for
   the dark interval alone).
 - ``nearest``: ``crossing`` with frame sets by nearest stamp instead of
-  tracklet interpolation, to show what interpolation buys.
+  tracklet interpolation (and the residual consistency test off, as sync
+  errors break its assumption), to show what interpolation buys.
 
 Run: ``python benchmarks/tracking_scenarios.py [--duration S] [--seed N]``.
 """
@@ -143,7 +144,14 @@ def main() -> None:
         f"  track ids just before the dark interval {sorted(ids_before)}, just after {sorted(ids_after)}"
     )
 
-    out_n, assoc_n, wall_n = run(sim, cams, {"framesets": {"mode": "nearest", "tolerance": 0.02}})
+    # Nearest-stamp sets mix exposures up to 20 ms apart: residuals then carry the sync
+    # error, which the chi-square consistency test (made for synchronous views) refuses.
+    out_n, assoc_n, wall_n = run(
+        sim,
+        cams,
+        {"framesets": {"mode": "nearest", "tolerance": 0.02}},
+        {"triangulation": {"sigma_px": SIGMA_PX, "consistency": 0.0}},
+    )
     report(
         "nearest: crossing with frame sets by nearest stamp (no interpolation)",
         sim,

@@ -16,7 +16,7 @@ tracker:
     max_misses: 30                  # a confirmed track is deleted at its K-th consecutive miss
     max_coast_time: 1.0             # s without a hit deletes a confirmed track
     max_sigma: 3.0                  # m of position uncertainty deletes a track
-    birth_exclusion: 0.5            # m; no new track this close to an existing one
+    birth_exclusion: 0.5            # m; no track born this close to another; of two this close the younger goes
     initial_speed_sigma: 0.0        # m/s for a newborn track; 0 = max_speed / 2
     min_measurement_sigma: 0.002    # m, floor on the triangulation's per-axis sigma
     report_tentative: false         # publish tentative tracks too
@@ -31,7 +31,8 @@ tracker:
       sigma_px: 0.5                 # px, detection noise; scales the covariance
       robust: true                  # drop a view far off the rest and re-solve
       max_rms_px: 3.0               # px; groups triangulating worse are dropped
-      consistency: 0.999            # chi-square quantile of residuals / sigma_px^2 (0 = off)
+      consistency: 0.999            # chi-square quantile of residuals / sigma_px^2 (0 = off; use 0
+                                    # with associator framesets.mode nearest: sync errors)
       min_views: 2                  # fewest inlier views
       # The solver settings of the triangulation module (max_iterations, step_tolerance_px,
       # initial_damping, min_parallax_deg, robust_sigma, robust_gate_px) may be set here too;

@@ -66,7 +66,10 @@ class TrackingParams:
         3.0, "delete a track whose 1-sigma position uncertainty exceeds this (m)", min=0.0
     )
     birth_exclusion: float = param(
-        0.5, "no new track within this distance (m) of an existing one", min=0.0
+        0.5,
+        "no new track within this distance (m) of an existing one; of two confirmed tracks "
+        "this close, the younger is dropped",
+        min=0.0,
     )
     initial_speed_sigma: float = param(
         0.0, "1-sigma speed of a newborn track (m/s); 0 = max_speed / 2", min=0.0
@@ -186,6 +189,7 @@ class Tracker:
         for t in [t for t in kept if self.clutter.is_static(t)]:
             self.clutter.add(t.x[:3])
             kept.remove(t)
+        kept = self._drop_duplicates(kept)
         self.deleted += len(tracks) - len(kept)
         # 5. initiate from what no track explained
         free = np.ones(z.shape[0], bool)
@@ -235,6 +239,24 @@ class Tracker:
         if floor > 0 and z.shape[0]:
             R = R + np.eye(3) * floor
         return z, R
+
+    def _drop_duplicates(self, tracks: list[Track]) -> list[Track]:
+        """Of two confirmed tracks closer than ``birth_exclusion``, keep the one with more hits.
+
+        Two tracks can end up on one UAV when its views split into two groups
+        (each near one track's prediction); both would then live on partial groups.
+        """
+        conf = [t for t in tracks if t.confirmed]
+        if len(conf) < 2:
+            return tracks
+        pos = np.array([t.x[:3] for t in conf])
+        d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+        i, j = np.nonzero(np.triu(d < self.params.birth_exclusion, 1))
+        if i.size == 0:
+            return tracks
+        drop = {id(conf[b] if conf[a].hits >= conf[b].hits else conf[a]) for a, b in zip(i, j)}
+        self.deleted += len(drop)
+        return [t for t in tracks if id(t) not in drop]
 
     def _predict(self, tracks: list[Track], stamp: float) -> tuple[np.ndarray, np.ndarray]:
         if not tracks:

@@ -266,3 +266,16 @@ def test_the_euclidean_metric_of_eq_11_tracks_as_well():
     out = _run(tr, t, truth + rng.normal(0, SIGMA, truth.shape))
     assert {trk.track_id for ts in out[2:] for trk in ts.tracks} == {1}
     assert np.linalg.norm(out[-1].tracks[0].position - truth[-1]) < 4 * SIGMA
+
+
+def test_of_two_tracks_that_end_up_on_one_spot_the_younger_goes():
+    tr = Tracker(TrackingParams(birth_exclusion=0.5))
+    t = np.arange(150) / 30.0
+    a = np.column_stack([np.zeros_like(t), np.zeros_like(t), np.full_like(t, 20.0)])
+    # A second stream drifts onto the first at 1 m/s and stays 0.3 m from it.
+    b = a + np.column_stack([np.maximum(3.0 - np.maximum(t - 0.3, 0.0), 0.3), 0 * t, 0 * t])
+    pts = [a[k][None] if k < 5 else np.stack([a[k], b[k]]) for k in range(t.size)]
+    out = _run(tr, t, pts)
+    assert len(out[60].tracks) == 2  # both tracked while apart
+    first = out[4].tracks[0].track_id
+    assert [trk.track_id for trk in out[-1].tracks] == [first]

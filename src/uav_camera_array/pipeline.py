@@ -103,6 +103,8 @@ EXECUTORS = ("thread", "process", "inline")
 MAX_INFLIGHT = 8
 # Raw records read ahead of the replay (bounded: at most this many held).
 PREFETCH = 16
+# GIL switch interval while thread lanes run (see DetectionLanes), s.
+SWITCH_INTERVAL = 0.0005
 
 
 class ReplayError(UserError):
@@ -439,7 +441,14 @@ class DetectionLanes:
         self._sent = [0] * self.workers
         if self.executor in ("inline", "thread"):
             self._lanes = [_Lane(rig, g, detector_params, node_params) for g in groups]
+        self._switch_interval: float | None = None
         if self.executor == "thread":
+            # Lane threads drop the GIL in every cv2 call and must win it back from
+            # the thread that associates and tracks; at CPython's default 5 ms switch
+            # interval they wait most of their time (4x1280x1024 raw bag: 1.1-1.4x
+            # real time at 5 ms, 1.9-2.1x at 0.5 ms, with less CPU). Restored in close().
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(SWITCH_INTERVAL)
             self._pools = [
                 cf.ThreadPoolExecutor(1, thread_name_prefix=f"lane{i}") for i in range(self.workers)
             ]
@@ -519,6 +528,9 @@ class DetectionLanes:
         for pool in self._pools:
             pool.shutdown(wait=True, cancel_futures=True)
         self._pools = []
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
 
 
 def _reason(exc: BaseException) -> str:

@@ -261,7 +261,8 @@ def stamp_to_msg(t: float, types: MessageTypes) -> Any:
 
 
 def header_to_msg(t: float, frame_id: str, types: MessageTypes) -> Any:
-    """``std_msgs/Header`` with stamp ``t`` (s) and ``frame_id``."""
+    """``std_msgs/Header`` with stamp ``t`` (s) and ``frame_id``. Raises :class:`MessageError`
+    for a negative or non-finite stamp."""
     return types.new("std_msgs/msg/Header", stamp=stamp_to_msg(t, types), frame_id=str(frame_id))
 
 
@@ -521,6 +522,7 @@ def pointcloud_to_msg(
 
     Fields are packed in the given order at 4-byte offsets, little-endian,
     ``point_step = 4 * len(columns)``; ``is_dense`` is true when no value is NaN.
+    Raises :class:`MessageError` if the columns differ in length.
     """
     names = list(columns)
     n = int(np.asarray(columns[names[0]]).shape[0]) if names else 0

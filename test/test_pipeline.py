@@ -214,6 +214,20 @@ def test_results_do_not_depend_on_the_number_or_kind_of_workers(flight, replayed
         assert not (dest / "bag").exists()
 
 
+def test_raw_image_bag_gives_the_same_tracks_as_the_png_bag(tmp_path):
+    # What `ros2 bag record` stores for a camera driver: sensor_msgs/Image mono8.
+    raw_bag, calib = write_flight(tmp_path / "raw", seconds=1.0, compressed=False)
+    png_bag, _ = write_flight(tmp_path / "png", seconds=1.0, compressed=True)
+    raw = replay(raw_bag, calib, tmp_path / "raw_out", write_bag=False, progress=False)
+    png = replay(png_bag, calib, tmp_path / "png_out", write_bag=False, progress=False)
+    assert raw.report["inputs"]["images"] == {f"/cam{i}/image_raw": f"cam{i}" for i in range(3)}
+    # PNG is lossless: the same pixels, so the same tracks.
+    assert (tmp_path / "raw_out" / "tracks.csv").read_text() == (
+        tmp_path / "png_out" / "tracks.csv"
+    ).read_text()
+    assert raw.report["counts"]["frames"] == png.report["counts"]["frames"]
+
+
 def test_a_message_that_does_not_deserialize_is_skipped_and_counted(tmp_path):
     bag, calib = write_flight(tmp_path, seconds=1.0, garbage_at=(3, 7), extra_topic=True)
     result = replay(bag, calib, tmp_path / "out", progress=False)

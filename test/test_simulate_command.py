@@ -212,3 +212,25 @@ def test_shipped_scenarios_can_be_named_without_a_path(tmp_path, capsys):
     assert main(["simulate", "no_such_flight", "-o", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "no_such_flight: no such scenario file or shipped scenario" in err and "demo" in err
+
+
+def test_a_run_that_fails_part_way_leaves_a_readable_bag(tmp_path, scenario_file, monkeypatch):
+    from uav_camera_array.sim import record, render
+
+    calls = {"n": 0}
+    real = render.CameraRenderer.render
+
+    def failing(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 6:
+            raise KeyboardInterrupt  # the user pressed Ctrl-C
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(render.CameraRenderer, "render", failing)
+    out = tmp_path / "partial"
+    with pytest.raises(KeyboardInterrupt):
+        record.simulate(load_scenario(scenario_file), out, show_progress=False)
+    with BagReader(out) as r:
+        images = sum(i.count for t, i in r.topics.items() if t.endswith("/compressed"))
+        assert images == 6 and r.stats.skipped == 0
+        assert len(list(r.messages())) > 6

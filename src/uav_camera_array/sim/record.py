@@ -247,46 +247,55 @@ def simulate(
             pixels.writerow(("stamp", "camera", "track_id", "u", "v"))
             if not show_progress:
                 bar.live = False
-            for t, kind, ci, k in events:
-                log_t = t0 + t
-                if kind == 0:
-                    alive = truth_act[:, k]
-                    tracks = tuple(
-                        TrackEstimate(
-                            log_t, ids[u], truth_pos[u, k], truth_vel[u, k], np.zeros((6, 6))
+            try:
+                for t, kind, ci, k in events:
+                    log_t = t0 + t
+                    if kind == 0:
+                        alive = truth_act[:, k]
+                        tracks = tuple(
+                            TrackEstimate(
+                                log_t, ids[u], truth_pos[u, k], truth_vel[u, k], np.zeros((6, 6))
+                            )
+                            for u in np.flatnonzero(alive)
                         )
-                        for u in np.flatnonzero(alive)
-                    )
-                    pending.append(
-                        (
-                            log_t,
-                            TRUTH_TOPIC,
-                            types.serialize(M.tracks_to_msg(TrackSet(log_t, tracks), types)),
+                        pending.append(
+                            (
+                                log_t,
+                                TRUTH_TOPIC,
+                                types.serialize(M.tracks_to_msg(TrackSet(log_t, tracks), types)),
+                            )
                         )
+                        for tr in tracks:
+                            truth.write(log_t, tr.track_id, tr.position, tr.velocity)
+                        result.truth_samples += 1
+                        continue
+                    spec, sched = scenario.cameras[ci], schedules[ci]
+                    pos, _, act = frame_states[ci]
+                    img, uv = renderers[ci].render(
+                        t, pos[:, k], act[:, k], scenario.uavs, dark=bool(sched.dark[k])
                     )
-                    for tr in tracks:
-                        truth.write(log_t, tr.track_id, tr.position, tr.velocity)
-                    result.truth_samples += 1
-                    continue
-                spec, sched = scenario.cameras[ci], schedules[ci]
-                pos, _, act = frame_states[ci]
-                img, uv = renderers[ci].render(
-                    t, pos[:, k], act[:, k], scenario.uavs, dark=bool(sched.dark[k])
-                )
-                stamp = t0 + t + float(sched.stamp_error[k])
-                frame_id = f"{spec.name}_optical"
-                drain(in_flight)
-                info = infos[ci]
-                info.header = M.header_to_msg(stamp, frame_id, types)
-                pending.append((log_t, f"/{spec.name}/camera_info", types.serialize(info)))
-                pending.append((log_t, f"/{spec.name}/{image_topic}",
-                                pool.submit(_encode, img, stamp, frame_id, raw_images, png_level, png_params)))  # fmt: skip
-                for u in np.flatnonzero(np.isfinite(uv[:, 0])):
-                    pixels.writerow(
-                        (f"{stamp:.9f}", spec.name, ids[u], f"{uv[u, 0]:.4f}", f"{uv[u, 1]:.4f}")
-                    )
-                bar.update(1, sim_time=t)
-            drain(0)
+                    stamp = t0 + t + float(sched.stamp_error[k])
+                    frame_id = f"{spec.name}_optical"
+                    drain(in_flight)
+                    info = infos[ci]
+                    info.header = M.header_to_msg(stamp, frame_id, types)
+                    pending.append((log_t, f"/{spec.name}/camera_info", types.serialize(info)))
+                    pending.append((log_t, f"/{spec.name}/{image_topic}",
+                                    pool.submit(_encode, img, stamp, frame_id, raw_images, png_level, png_params)))  # fmt: skip
+                    for u in np.flatnonzero(np.isfinite(uv[:, 0])):
+                        pixels.writerow(
+                            (
+                                f"{stamp:.9f}",
+                                spec.name,
+                                ids[u],
+                                f"{uv[u, 0]:.4f}",
+                                f"{uv[u, 1]:.4f}",
+                            )
+                        )
+                    bar.update(1, sim_time=t)
+            finally:
+                # also on errors and Ctrl-C: what was rendered is written, then finalised
+                drain(0)
     result.wall_time = time.perf_counter() - t_wall
     result.bag_bytes = sum(
         p.stat().st_size for p in out.iterdir() if p.is_file() and p.suffix in (".mcap", ".db3")

@@ -17,7 +17,15 @@ The layout (all lengths m, times s, angles deg, world frame ENU)::
     truth_rate: 100.0            # Hz of /ground_truth/tracks
     calibration_error: {position: 0.02, rotation_deg: 0.05, focal: 0.002, principal_point: 1.0}
                                  # 1-sigma errors of the written calib/ (default: exact)
-    scene: {mode: nir, background: 3, read_noise: 0.8, psf_sigma: 0.9, ...}
+    scene:                       # see SceneSpec for every field and default
+      mode: nir                  # or visible (sky_zenith, sky_horizon, cloud_cover, ...)
+      background: 0.5            # DN
+      read_noise: 0.5            # DN
+      gain: 0.05                 # DN per photo-electron (shot noise)
+      psf_sigma: 0.9             # px
+      glints:
+        - {position: [-15, 0, 0.3], flux: 1200, flicker: 0.05}       # world-fixed light
+        - {camera: cam0, uv: [900, 700], velocity: [-60, 2], flux: 3000, start: 5, end: 25}
     cameras:
       - name: cam0
         model: plumb_bob          # or rational_polynomial, equidistant (fisheye)

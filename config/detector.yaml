@@ -60,10 +60,15 @@ detector:
       max_blobs: 64                 # largest targets reported per frame
       # Ghosts (the model still holding a UAV that has left, e.g. one in the first frame)
       # and drifting cloud edges look like their surroundings in the current frame: a
-      # piece differing from its surroundings by less than ghost_contrast grey levels is
-      # dropped and the model re-initialised there. 0 = off.
+      # piece whose mean is within ghost_contrast grey levels of its surroundings' median,
+      # or of ghost_fraction of the surrounding pixels, is dropped and the model
+      # re-initialised there. ghost_contrast 0 = no ghost test.
       ghost_contrast: 10.0          # grey levels
+      ghost_fraction: 0.5           # of the surrounding pixels
       ghost_margin: 4               # px, width of the surroundings ring
+      # dark: only foreground darker than the background model (UAV silhouettes against
+      # the sky); bright; or both.
+      polarity: "dark"
       # Sudden global illumination change (a cloud over the sun): a jump of the frame's
       # median brightness by more than this fraction rescales the model; if more than
       # reinit_fraction of the frame is still foreground the model is re-initialised.

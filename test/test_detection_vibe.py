@@ -155,3 +155,22 @@ def test_inconsistent_settings_are_refused_naming_the_parameter():
         make_detector({"method": "vibe", "vibe": {"samples": 4, "min_matches": 6}})
     with pytest.raises(ConfigError, match="vibe.radius"):
         make_detector({"method": "vibe", "vibe": {"radius": 0}})
+
+
+def test_polarity_selects_dark_silhouettes_or_both():
+    rng = np.random.default_rng(10)
+    base = np.full((120, 200), 150.0)
+
+    def frame(with_targets):
+        img = base.copy()
+        if with_targets:
+            img[40:50, 40:50] = 60.0  # dark UAV
+            img[40:50, 140:150] = 240.0  # something bright
+        return quantise(img + rng.normal(0, 1.5, base.shape))
+
+    found = {}
+    for polarity in ("dark", "bright", "both"):
+        det = VibeDetector(VibeParams(polarity=polarity))
+        det.detect(frame(False))
+        found[polarity] = sorted(np.round(det.detect(frame(True)).uv[:, 0]).tolist())
+    assert found == {"dark": [44.0], "bright": [144.0], "both": [44.0, 144.0]}

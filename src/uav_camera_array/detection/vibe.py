@@ -84,10 +84,22 @@ class VibeParams:
     max_blobs: int = param(64, "report at most this many targets per frame (the largest)", min=1)
     ghost_contrast: float = param(
         10.0,
-        "a target whose mean grey level differs from its surroundings' by less than this is a ghost "
-        "(the model still holds what left the spot, e.g. a UAV in the first frame) or drifting cloud: "
-        "it is dropped and the model there re-initialised from the frame; 0 = off",
+        "grey levels within which a surrounding pixel looks like a foreground piece; 0 = no ghost test",
         min=0.0,
+    )
+    ghost_fraction: float = param(
+        0.5,
+        "a piece that this fraction of its surroundings looks like is a ghost (the model still holds "
+        "what left the spot, e.g. a UAV in the first frame) or a drifting cloud edge: it is dropped "
+        "and the model there re-initialised from the frame",
+        min=0.0,
+        max=1.0,
+    )
+    polarity: str = param(
+        "dark",
+        "which foreground counts: dark (darker than the background model: UAV silhouettes against "
+        "the sky; also drops ghosts, which are brighter), bright, or both",
+        choices=("dark", "bright", "both"),
     )
     ghost_margin: int = param(
         4, "width of the surroundings ring for the ghost test, px", min=1, max=64
@@ -298,6 +310,14 @@ class VibeDetector:
                 x, y, piece = x[real], y[real], piece[real]
                 if x.size == 0:
                     return Detections.empty()
+        assert self.model is not None
+        if p.polarity != "both":
+            # Signed difference from the background (the median of the pixel's samples).
+            signed = img[y, x].astype(np.int16) - np.median(self.model[:, y, x], axis=0)
+            keep = signed < 0 if p.polarity == "dark" else signed > 0
+            x, y, piece = x[keep], y[keep], piece[keep]
+            if x.size == 0:
+                return Detections.empty()
         piece_area = np.bincount(piece)[piece]
         label = cluster_points(x, y, p.merge_distance)
         area = np.bincount(label)
@@ -331,9 +351,11 @@ class VibeDetector:
     ) -> np.ndarray:
         """Per foreground piece: does it look like its surroundings in the current frame (a ghost)?
 
-        A real target differs from the sky around it; a ghost (the model still
-        holding an object that has left, e.g. a UAV in the first frame) or a
-        drifting soft cloud edge does not. Ghost regions are healed at once: the
+        A real target differs from all the sky around it; a ghost (the model
+        still holding an object that has left, e.g. a UAV in the first frame) is
+        like its surroundings, and a drifting cloud edge is like the cloud it
+        extends: at least ``ghost_fraction`` of the surrounding pixels lie within
+        ``ghost_contrast`` grey levels of the piece's mean. Ghost regions are healed at once: the
         model is re-initialised there from the current frame instead of waiting
         for ViBe's slow propagation. One loop over the frame's larger pieces (a
         handful), each on its bounding box; pieces under 3 px are left alone.
@@ -362,8 +384,10 @@ class VibeDetector:
             fg = mask[ya:yb, xa:xb] > 0
             if fg.all():
                 continue
-            contrast = abs(float(crop[fg].mean()) - float(np.median(crop[~fg])))
-            if contrast < p.ghost_contrast:
+            inside = float(crop[fg].mean())
+            ring = crop[~fg].astype(np.float32)
+            like = np.count_nonzero(np.abs(ring - inside) < p.ghost_contrast) / ring.size
+            if like >= p.ghost_fraction or abs(inside - float(np.median(ring))) < p.ghost_contrast:
                 ghost[j] = True
                 self.model[:, ya:yb, xa:xb] = _init_samples(crop, p.samples, self.rng)
         return ghost

@@ -153,8 +153,13 @@ def ring_rig(
     distortion: Sequence[float] | None = None,
     prefix: str = "cam",
 ) -> list[Camera]:
-    """``n`` cameras on a ground circle of ``radius`` m, all looking at ``target``."""
-    f = 0.5 * width / math.tan(math.radians(hfov_deg) / 2.0)
+    """``n`` cameras on a ground circle of ``radius`` m, all looking at ``target``.
+
+    ``hfov_deg`` is the horizontal field of view across ``width`` for the lens ``model``.
+    """
+    half = math.radians(hfov_deg) / 2.0
+    # Pinhole: the edge is at f tan(half); equidistant fisheye: at f * half.
+    f = 0.5 * width / (half if model == "equidistant" else math.tan(half))
     cams = []
     for k in range(n):
         az = 2.0 * math.pi * k / n + math.pi / n

@@ -14,6 +14,8 @@ on circles that all cross over one point, stacked 1.5 m apart):
 - ``nearest``: ``crossing`` with frame sets by nearest stamp instead of
   tracklet interpolation (and the residual consistency test off, as sync
   errors break its assumption), to show what interpolation buys.
+- ``fisheye``: ``crossing`` through four 170 degree equidistant fisheye lenses
+  (1280 px) on a 30 m ring: the same association on the viewing sphere.
 
 Run: ``python benchmarks/tracking_scenarios.py [--duration S] [--seed N]``.
 """
@@ -159,6 +161,18 @@ def main() -> None:
         out_n,
         assoc_n,
         wall_n,
+    )
+
+    fish = ring_rig(4, radius=30.0, model="equidistant", hfov_deg=170.0, width=1280, height_px=1280)
+    sim_f = simulate_detections(fish, trajs, args.duration, det, timing=TIMING, seed=args.seed)
+    out_f, assoc_f, wall_f = run(sim_f, fish)
+    report(
+        "fisheye: crossing seen by 4 equidistant 170 deg lenses on a 30 m ring",
+        sim_f,
+        fish,
+        out_f,
+        assoc_f,
+        wall_f,
     )
 
 

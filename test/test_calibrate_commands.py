@@ -9,6 +9,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from uav_camera_array.calibration.io import load_extrinsics, save_camera_info
 from uav_camera_array.cli import main
@@ -110,3 +111,66 @@ def test_extrinsics_refuses_a_bad_points_file_in_one_line(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing column 'z'" in err[0]
+
+
+def write_flight(tmp_path: Path, duration=12.0):
+    from test_calibration_selfcal import fly, small_rig
+
+    from uav_camera_array.csvio import DetectionWriter
+
+    cams = small_rig()
+    calib = tmp_path / "calib"
+    for c in cams:
+        save_camera_info(calib / f"{c.name}.yaml", c.intrinsics)
+    with DetectionWriter(tmp_path / "detections.csv") as w:
+        for fr in fly(cams, duration=duration):
+            w.write(fr)
+    return cams, calib
+
+
+def test_selfcal_writes_extrinsics_report_and_plot(tmp_path, capsys):
+    cams, calib = write_flight(tmp_path)
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    out_dir = tmp_path / "out"
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "cam1", str(d), "-o", str(out_dir)])  # fmt: skip
+    assert rc == 0
+    _, poses = load_extrinsics(out_dir / "extrinsics.yaml")
+    assert set(poses) == {c.name for c in cams}
+    assert np.linalg.norm(poses["cam1"].position - poses["cam0"].position) == pytest.approx(
+        d, rel=1e-4
+    )
+    report = json.loads((out_dir / "selfcal_report.json").read_text())
+    for c in cams:
+        entry = report["cameras"][c.name]
+        assert entry["inliers"] <= entry["sightings"] and entry["rms_px"] < 2.0
+        assert {"clock_offset_s", "clock_rate"} <= set(entry)
+    png = (out_dir / "selfcal.png").read_bytes()
+    assert png.startswith(b"\x89PNG")
+    out = capsys.readouterr().out
+    assert all(c.name in out for c in cams) and "reference clock" in out
+
+
+def test_selfcal_names_a_camera_without_intrinsics_and_writes_the_rest(tmp_path, capsys):
+    cams, calib = write_flight(tmp_path)
+    (calib / "sky.yaml").unlink()
+    survey = tmp_path / "survey.csv"
+    survey.write_text(
+        "name,x,y,z\n"
+        + "".join(f"{c.name},{c.center[0]},{c.center[1]},{c.center[2]}\n" for c in cams)
+    )
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--survey", str(survey)])  # fmt: skip
+    assert rc == 1
+    _, poses = load_extrinsics(calib / "extrinsics.yaml")
+    assert set(poses) == {"cam0", "cam1", "cam2"}
+    assert "not placed: sky: no intrinsics file" in capsys.readouterr().err
+
+
+def test_selfcal_refuses_a_baseline_camera_that_is_not_in_the_flight(tmp_path, capsys):
+    _, calib = write_flight(tmp_path, duration=6.0)
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "nosuch", "10"])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--baseline: camera nosuch has no detections" in err[0]

@@ -80,3 +80,46 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def plot_rig_and_flight(
+    path: str | Path, cameras: Mapping[str, Any], points: np.ndarray, title: str = ""
+) -> None:
+    """Top (x-y) and front (x-z) views of camera centres, their optical axes and a
+    reconstructed flight (as the fisheye anti-UAV paper's Fig. 4b), written as a PNG.
+
+    ``cameras``: name -> :class:`~uav_camera_array.camera.Camera`; ``points`` (P, 3).
+
+    Raises:
+        CalibrationError: if the file cannot be written.
+    """
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5))
+    centres = np.array([c.center for c in cameras.values()]).reshape(-1, 3)
+    span = np.ptp(np.vstack([centres, points]) if points.size else centres, axis=0).max()
+    arrow = 0.08 * (span if span > 0 else 1.0)
+    for ax, (i, j), label in zip(axes, ((0, 1), (0, 2)), ("top view", "front view")):
+        if points.size:
+            ax.plot(points[:, i], points[:, j], ".", ms=1.5, color="tab:blue", label="flight")
+        for name, cam in cameras.items():
+            c, z = cam.center, cam.pose.rotation[:, 2]
+            ax.plot(c[i], c[j], "^", color="tab:red", ms=8)
+            ax.annotate(name, (c[i], c[j]), textcoords="offset points", xytext=(4, 4))
+            ax.arrow(c[i], c[j], arrow * z[i], arrow * z[j], color="tab:red", width=0.0,
+                     head_width=0.2 * arrow)  # fmt: skip
+        ax.set_xlabel("x east (m)")
+        ax.set_ylabel("y north (m)" if j == 1 else "z up (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(label)
+        ax.grid(True, alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot write: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)

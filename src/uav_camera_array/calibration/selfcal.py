@@ -108,8 +108,19 @@ class SelfCalParams:
     )
     max_nfev: int = param(60, "most function evaluations per adjustment round", min=1)
     rounds: int = param(3, "adjustment rounds (re-assignment and outlier removal between)", min=1)
-    sample: int = param(1500, "most correspondences used in one RANSAC search", min=50)
+    sample: int = param(
+        500, "most sightings per camera used in one step of the clock-offset search", min=50
+    )
     refine_intrinsics: bool = param(False, "refine focal length and principal point")
+    focal_sigma: float = param(
+        0.03, "with refine_intrinsics: 1-sigma prior on the focal length (fraction)", min=1e-6
+    )
+    principal_sigma: float = param(
+        0.02,
+        "with refine_intrinsics: 1-sigma prior on the principal point (image widths)",
+        min=1e-6,
+    )
+    survey_sigma: float = param(0.02, "1-sigma of surveyed camera positions (m)", min=1e-6)
     solver: str = param(
         "lm",
         "bundle adjustment solver: lm (IRLS Huber, sparse direct normal equations) or trf "
@@ -481,7 +492,8 @@ def initial_pair(
     E, inl = _essential(ba[sub], bb[sub], params.ransac_px / f, params.seed)
     if E is None or inl.sum() < params.min_common:
         raise SelfCalError(
-            f"{b.name}: only {int(inl.sum())} sightings fit an epipolar geometry with {a.name}"
+            f"{b.name}: only {int(inl.sum())} sightings fit an epipolar geometry with {a.name}, "
+            f"need {params.min_common}"
         )
     xa = ba[sub][inl, :2] / ba[sub][inl, 2:3]
     xb = bb[sub][inl, :2] / bb[sub][inl, 2:3]
@@ -738,7 +750,8 @@ def register_camera(
     pose2, inl = _pnp(ct.bearing[r], X, params.ransac_px / f, params.seed)
     if pose2 is None or inl.sum() < params.min_common:
         raise SelfCalError(
-            f"{ct.name}: only {int(inl.sum())} sightings fit a pose against the flight"
+            f"{ct.name}: only {int(inl.sum())} sightings fit a pose against the flight, "
+            f"need {params.min_common}"
         )
     # PnP returns x_cam = R^T (X - C) in the nodes' frame: offset convention tau = t + off
     return pose2, off, rate, int(inl.sum())
@@ -751,10 +764,26 @@ def register_camera(
 class _BAState:
     names: list[str]
     cams: list[Camera]  # current poses and intrinsics
-    free: np.ndarray  # (n,) bool: pose and clock adjusted (all but the reference)
+    free: np.ndarray  # (n,) bool: clock adjusted (all but the reference)
     offset: np.ndarray
     rate: np.ndarray
     nodes: _Nodes
+    # surveyed positions (name -> (3,)): with >= 3 of them every pose is adjusted and
+    # the survey fixes the gauge; otherwise the reference pose is held
+    anchors: dict = field(default_factory=dict)
+    given: dict = field(default_factory=dict)  # name -> Intrinsics as given (prior centre)
+
+    @property
+    def pose_free(self) -> np.ndarray:
+        if len([n for n in self.names if n in self.anchors]) >= 3:
+            return np.ones(len(self.names), dtype=bool)
+        return self.free.copy()
+
+    def select(self, keep: Sequence[int]) -> _BAState:
+        return _BAState(
+            [self.names[i] for i in keep], [self.cams[i] for i in keep], self.free[keep],
+            self.offset[keep], self.rate[keep], self.nodes, self.anchors, self.given,
+        )  # fmt: skip
 
 
 class _Adjustment:
@@ -774,10 +803,11 @@ class _Adjustment:
         self.scale_pair = scale_pair
         n = len(st.cams)
         self.n_cam = n
-        self.free_idx = np.cumsum(st.free) - 1  # index among free cameras
-        nf = int(st.free.sum())
-        self.n_pose = 6 * nf
-        self.n_time = 2 * nf
+        self.pose_free = st.pose_free
+        self.pose_idx = np.cumsum(self.pose_free) - 1  # index among adjusted poses
+        self.free_idx = np.cumsum(st.free) - 1  # index among adjusted clocks
+        self.n_pose = 6 * int(self.pose_free.sum())
+        self.n_time = 2 * int(st.free.sum())
         self.n_intr = 3 * n if params.refine_intrinsics else 0
         self.off_pose = 0
         self.off_time = self.n_pose
@@ -827,11 +857,13 @@ class _Adjustment:
         C = self.C0.copy()
         off = self.base_offset.copy()
         rate = self.base_rate.copy()
+        pf = np.flatnonzero(self.pose_free)
+        if pf.size:
+            p = x[: self.n_pose].reshape(-1, 6)
+            R[pf] = rotvec_to_matrix(p[:, :3]) @ self.R0[pf]
+            C[pf] = self.C0[pf] + p[:, 3:]
         free = np.flatnonzero(self.st.free)
         if free.size:
-            p = x[: self.n_pose].reshape(-1, 6)
-            R[free] = rotvec_to_matrix(p[:, :3]) @ self.R0[free]
-            C[free] = self.C0[free] + p[:, 3:]
             tm = x[self.off_time : self.off_intr].reshape(-1, 2)
             off[free] = self.base_offset[free] + tm[:, 0]
             rate[free] = self.base_rate[free] + tm[:, 1]
@@ -875,15 +907,16 @@ class _Adjustment:
         J_tau = np.einsum("nij,nj->ni", J_pt, V)
         rows_r, cols_r, vals_r = [], [], []
         r2 = np.arange(2 * m).reshape(m, 2)
-        fr = self.st.free[cam]
         if self.n_pose:
-            fi = self.free_idx[cam]
-            base = self.off_pose + 6 * fi
+            fr = self.pose_free[cam]
+            base = self.off_pose + 6 * self.pose_idx[cam]
             J6 = np.concatenate([J_rot, -J_pt], axis=2)[fr]
             rr = np.repeat(r2[fr][:, :, None], 6, axis=2)
             cc = np.broadcast_to((base[fr][:, None] + np.arange(6))[:, None, :], rr.shape)
             rows_r.append(rr.ravel()), cols_r.append(cc.ravel()), vals_r.append(J6.ravel())
-            base_t = self.off_time + 2 * fi
+        if self.n_time:
+            fr = self.st.free[cam]
+            base_t = self.off_time + 2 * self.free_idx[cam]
             Jt = np.stack([J_tau, J_tau * t[:, None]], axis=2)[fr]
             rr = np.repeat(r2[fr][:, :, None], 2, axis=2)
             cc = np.broadcast_to((base_t[fr][:, None] + np.arange(2))[:, None, :], rr.shape)
@@ -933,13 +966,38 @@ class _Adjustment:
             extra.append((dist - length) / sigma)
             g = diff / (dist * sigma)
             for ci, sign in ((ia, -1.0), (ib, 1.0)):
-                if self.st.free[ci]:
-                    (
-                        rows_r.append(np.full(3, nrow)),
-                        cols_r.append(self.off_pose + 6 * self.free_idx[ci] + 3 + np.arange(3)),
-                    )
+                if self.pose_free[ci]:
+                    rows_r.append(np.full(3, nrow))
+                    cols_r.append(self.off_pose + 6 * self.pose_idx[ci] + 3 + np.arange(3))
                     vals_r.append(sign * g)
             nrow += 1
+        # surveyed camera positions
+        sig = self.params.survey_sigma
+        for i, name in enumerate(self.st.names):
+            if name in self.st.anchors and self.pose_free[i]:
+                extra.extend((C[i] - np.asarray(self.st.anchors[name], float)) / sig)
+                rows_r.append(nrow + np.arange(3))
+                cols_r.append(self.off_pose + 6 * self.pose_idx[i] + 3 + np.arange(3))
+                vals_r.append(np.full(3, 1.0 / sig))
+                nrow += 3
+        # refined intrinsics stay near the given ones (a flight constrains them weakly)
+        if self.n_intr:
+            sf, sc = self.params.focal_sigma, self.params.principal_sigma
+            for i, name in enumerate(self.st.names):
+                g0 = self.st.given.get(name, self.K0[i])
+                cur = intr[i]
+                w_px = sc * cur.width
+                extra.extend(
+                    [
+                        math.log(cur.fx / g0.fx) / sf,
+                        (cur.cx - g0.cx) / w_px,
+                        (cur.cy - g0.cy) / w_px,
+                    ]
+                )
+                rows_r.append(nrow + np.arange(3))
+                cols_r.append(self.off_intr + 3 * i + np.arange(3))
+                vals_r.append(np.array([1.0 / sf, 1.0 / w_px, 1.0 / w_px]))
+                nrow += 3
         r = np.concatenate([res.ravel(), acc.ravel(), np.array(extra)])
         J = scipy.sparse.csr_matrix(
             (np.concatenate(vals_r), (np.concatenate(rows_r), np.concatenate(cols_r))),
@@ -1291,7 +1349,8 @@ def _adjust_rounds(
         # the adjustment's scale gauge: keep the distance of the first two cameras (the
         # final similarity to the baseline or survey sets the metric scale)
         length = float(np.linalg.norm(st.cams[1].center - st.cams[0].center))
-        adj = _Adjustment(st, cam_idx, t_obs, uv_obs, k0, params, (0, 1, length))
+        gauge = None if st.pose_free.all() else (0, 1, length)
+        adj = _Adjustment(st, cam_idx, t_obs, uv_obs, k0, params, gauge)
         x, info = adj.solve()
         info["gate_px"] = gate
         info["cameras"] = list(st.names)
@@ -1312,14 +1371,7 @@ def _adjust_rounds(
                 )
         if bad:
             keep = [i for i in range(len(st.names)) if i not in bad]
-            st = _BAState(
-                [st.names[i] for i in keep],
-                [st.cams[i] for i in keep],
-                st.free[keep],
-                st.offset[keep],
-                st.rate[keep],
-                st.nodes,
-            )
+            st = st.select(keep)
             ba_tracks = [ba_tracks[i] for i in keep]
             if len(st.names) < 2:
                 raise SelfCalError(
@@ -1352,6 +1404,13 @@ def self_calibrate(
     tic = time.perf_counter()
     per, t0 = _group_frames(frames)
     out_excl: dict[str, str] = dict(excluded or {})
+    if isinstance(scale, BaselineScale):
+        for n in (scale.camera_a, scale.camera_b):
+            if n not in per:
+                raise SelfCalError(
+                    f"--baseline: camera {n} has no detections in the flight "
+                    f"(cameras: {', '.join(per) or 'none'})"
+                )
     for name in per:
         if name not in intrinsics and name not in out_excl:
             out_excl[name] = f"{name}: no intrinsics"
@@ -1447,6 +1506,8 @@ def self_calibrate(
         np.array([clock[n][0] for n in placed]),
         np.array([clock[n][1] for n in placed]),
         nodes,
+        dict(scale.positions) if isinstance(scale, SurveyScale) else {},
+        {n: intrinsics[n] for n in placed},
     )
     tic = time.perf_counter()
     st, ba_tracks, rounds, cam_idx, inlier_err = _adjust_rounds(

@@ -1,0 +1,242 @@
+"""``uav-camera-array calibrate selfcal DETECTIONS.csv --calib DIR (--baseline A B M | --survey CSV)``.
+
+Thin action over :mod:`uav_camera_array.calibration.selfcal` (fisheye anti-UAV
+paper 3.1): reads a flight's detections CSV and the cameras' intrinsics
+(``DIR/<camera>.yaml``), self-calibrates the array, and writes
+``OUT/extrinsics.yaml`` (the cameras that could be placed), with
+``--refine-intrinsics`` the refined ``OUT/<camera>.yaml``, plus
+``OUT/selfcal_report.json`` and ``OUT/selfcal.png`` (top and front view of the
+cameras and the reconstructed flight). Prints per camera the sightings, inliers,
+residual rms and clock; cameras that could not be placed are named with the
+reason (exit status 1, the others still written).
+
+Settings come from the ``selfcal`` section of ``--config`` parameter files (see
+:class:`~uav_camera_array.calibration.selfcal.SelfCalParams`); the options below
+override them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+from ..calibration.extrinsics import read_control_points
+from ..calibration.io import EXTRINSICS_FILE, save_camera_info, save_extrinsics
+from ..calibration.report import load_intrinsics, plot_rig_and_flight, write_json
+from ..calibration.selfcal import (
+    BaselineScale,
+    SelfCalError,
+    SelfCalParams,
+    SelfCalResult,
+    SurveyScale,
+    self_calibrate,
+)
+from ..config import from_parameters, load_parameters, to_parameters
+from ..csvio import read_detections
+
+REPORT_FILE = "selfcal_report.json"
+PLOT_FILE = "selfcal.png"
+NODE = "selfcal"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "selfcal",
+        help="self-calibrate the array's extrinsics (and clocks) from a UAV flight",
+        description="Pair sightings across free-running cameras by stamp, estimate relative "
+        "poses (essential matrix, PnP), each camera's clock offset and rate, and bundle-adjust "
+        "poses, clocks and the flight. Scale from one measured baseline or >= 3 surveyed "
+        "camera positions. Writes OUT/extrinsics.yaml, OUT/selfcal_report.json, OUT/selfcal.png.",
+    )
+    parser.add_argument("detections", type=Path, metavar="DETECTIONS.csv", help="detections CSV")
+    parser.add_argument(
+        "--calib",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="folder with <camera>.yaml intrinsics",
+    )
+    scale = parser.add_mutually_exclusive_group(required=True)
+    scale.add_argument(
+        "--baseline",
+        nargs=3,
+        metavar=("CAM_A", "CAM_B", "METRES"),
+        help="measured distance between two cameras' optical centres (sets the scale; "
+        "origin at CAM_A, z up the cameras' ground plane, x towards CAM_B)",
+    )
+    scale.add_argument(
+        "--survey",
+        type=Path,
+        metavar="CSV",
+        help="surveyed camera positions name,x,y,z of >= 3 cameras (scale and world frame)",
+    )
+    parser.add_argument(
+        "-o",
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output folder (default --calib)",
+    )
+    parser.add_argument(
+        "--refine-intrinsics",
+        action="store_true",
+        help="also refine focal length and principal point",
+    )
+    parser.add_argument(
+        "--max-offset", type=float, default=None, metavar="S",
+        help="largest clock offset between cameras searched (s)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--config", type=Path, action="append", default=[], metavar="FILE",
+        help=f"ROS 2 parameter file with a '{NODE}' section (repeatable)",
+    )  # fmt: skip
+    parser.add_argument("--frame-id", default="map", help="world frame name written")
+    parser.set_defaults(func=run)
+
+
+def build_params(args: argparse.Namespace) -> SelfCalParams:
+    """Settings from ``--config`` files, then the command-line overrides.
+
+    Raises:
+        ConfigError: a bad parameter file or value.
+    """
+    raw = load_parameters(args.config, NODE) if args.config else {}
+    params = from_parameters(SelfCalParams, raw, f"{NODE} parameters")
+    if args.refine_intrinsics:
+        params = dataclasses.replace(params, refine_intrinsics=True)
+    if args.max_offset is not None:
+        params = from_parameters(
+            SelfCalParams, {**to_parameters(params), "max_offset": args.max_offset}, "--max-offset"
+        )
+    return params
+
+
+def parse_scale(args: argparse.Namespace) -> BaselineScale | SurveyScale:
+    """The scale input.
+
+    Raises:
+        SelfCalError: a non-positive or non-numeric baseline.
+        ExtrinsicsError: an unreadable survey CSV.
+    """
+    if args.baseline is not None:
+        a, b, m = args.baseline
+        try:
+            metres = float(m)
+        except ValueError:
+            raise SelfCalError(f"--baseline: METRES: expected a number, got {m!r}") from None
+        if not metres > 0 or a == b:
+            raise SelfCalError(
+                f"--baseline: expected two different cameras and a positive distance, got {a} {b} {m}"
+            )
+        return BaselineScale(a, b, metres)
+    pts = read_control_points(args.survey)
+    return SurveyScale({n: pts.xyz[i] for i, n in enumerate(pts.names)})
+
+
+def report_document(
+    result: SelfCalResult, params: SelfCalParams, inputs: dict, seconds: float
+) -> dict:
+    """The JSON report of a run."""
+    cams = {}
+    for name, cam in result.cameras.items():
+        r = result.reports[name]
+        cams[name] = {
+            "position": cam.center,
+            "orientation": cam.pose.quaternion(),
+            "focal_px": [cam.intrinsics.fx, cam.intrinsics.fy],
+            "principal_point": [cam.intrinsics.cx, cam.intrinsics.cy],
+            "sightings": r.n_sightings,
+            "inliers": r.n_inliers,
+            "rms_px": r.rms_px,
+            "median_px": r.median_px,
+            "clock_offset_s": r.offset,
+            "clock_rate": r.rate,
+        }
+    return {
+        "inputs": inputs,
+        "clock_model": "t_true = t + offset + rate * (t - t0), reference camera offset = rate = 0",
+        "reference_camera": result.reference,
+        "t0": result.t0,
+        "cameras": cams,
+        "excluded": result.excluded,
+        "trajectory_points": int(result.trajectory.shape[0]),
+        "stats": result.stats,
+        "parameters": to_parameters(params),
+        "seconds": seconds,
+    }
+
+
+def format_report(result: SelfCalResult) -> str:
+    """The printed per-camera table."""
+    lines = [
+        f"{'camera':<10} {'sightings':>9} {'inliers':>8} {'rms px':>7} {'offset s':>9} "
+        f"{'rate ppm':>9}  {'position x, y, z (m)':>30}"
+    ]
+    for name, cam in result.cameras.items():
+        r = result.reports[name]
+        pos = ", ".join(f"{x:9.3f}" for x in cam.center)
+        lines.append(
+            f"{name:<10} {r.n_sightings:>9} {r.n_inliers:>8} {r.rms_px:7.3f} {r.offset:+9.4f} "
+            f"{1e6 * r.rate:+9.1f}  {pos:>30}"
+        )
+    lines.append(f"reference clock: {result.reference}")
+    for info in result.stats.get("adjustment_rounds", []):
+        lines.append(
+            f"adjustment {'+'.join(info['cameras'])}: {info['n_sightings']} sightings, "
+            f"{info['n_parameters']} parameters, rms {info['initial_rms_px']:.3f} -> "
+            f"{info['final_rms_px']:.3f} px in {info['seconds']:.2f} s"
+        )
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """Self-calibrate and write the calibration and the report; 0, or 1 if a camera
+    could not be placed.
+
+    Raises:
+        SelfCalError / CsvError / ConfigError / CalibrationError: unusable input or
+            output (the CLI prints the one line and exits 2).
+    """
+    out = out if out is not None else sys.stdout
+    err = err if err is not None else sys.stderr
+    t0 = time.perf_counter()
+    params = build_params(args)
+    scale = parse_scale(args)
+    frames = list(read_detections(args.detections))
+    if not frames:
+        raise SelfCalError(f"{args.detections}: no detections")
+    names = list(dict.fromkeys(f.camera for f in frames))
+    intrinsics, missing = load_intrinsics(args.calib, names)
+    result = self_calibrate(frames, intrinsics, scale, params, excluded=missing)
+    out_dir = args.out if args.out is not None else args.calib
+    save_extrinsics(
+        out_dir / EXTRINSICS_FILE, {n: c.pose for n, c in result.cameras.items()}, args.frame_id
+    )
+    if params.refine_intrinsics:
+        for cam in result.cameras.values():
+            save_camera_info(out_dir / f"{cam.name}.yaml", cam.intrinsics)
+    inputs = {
+        "detections": str(args.detections),
+        "calib": str(args.calib),
+        "baseline": args.baseline,
+        "survey": str(args.survey) if args.survey else None,
+    }
+    write_json(
+        out_dir / REPORT_FILE, report_document(result, params, inputs, time.perf_counter() - t0)
+    )
+    plot_rig_and_flight(
+        out_dir / PLOT_FILE, result.cameras, result.trajectory,
+        f"self-calibration from {args.detections.name}",
+    )  # fmt: skip
+    out.write(format_report(result) + "\n")
+    out.write(
+        f"wrote {out_dir / EXTRINSICS_FILE}, {out_dir / REPORT_FILE}, {out_dir / PLOT_FILE}\n"
+    )
+    for reason in result.excluded.values():
+        err.write(f"not placed: {reason}\n")
+    return 1 if result.excluded else 0

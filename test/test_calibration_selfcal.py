@@ -1,0 +1,235 @@
+"""Self-calibration from a UAV flight (fisheye anti-UAV paper 3.1): poses, clocks, exclusions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uav_camera_array.calibration.selfcal import (
+    BaselineScale,
+    SelfCalError,
+    SelfCalParams,
+    SurveyScale,
+    link_tracks,
+    self_calibrate,
+    similarity,
+)
+from uav_camera_array.camera import Camera, Intrinsics, Pose
+from uav_camera_array.sim.detection_level import (
+    CameraTiming,
+    CircleTrajectory,
+    DetectorModel,
+    LinearTrajectory,
+    simulate_detections,
+)
+from uav_camera_array.types import DetectionFrame, Detections
+
+SIGMA_PX = 1.0
+SPREAD_M = 80.0
+
+
+def small_rig() -> list[Camera]:
+    """Three narrow-ish pinhole cameras around the flight area and one upward fisheye."""
+    f = 0.5 * 1280 / math.tan(math.radians(100.0) / 2)
+    pin = [
+        Camera(f"cam{k}", Intrinsics.create(1280, 960, f, D=[-0.05, 0.01, 0, 0, 0], name=f"cam{k}"),
+               Pose.look_at((40.0 * math.cos(a), 40.0 * math.sin(a), 1.0 + 0.7 * k), (0.0, 0.0, 35.0)))
+        for k, a in enumerate(np.radians([0.0, 120.0, 240.0]))
+    ]  # fmt: skip
+    fish = Intrinsics.create(
+        1024, 1024, 300.0, model="equidistant", D=[0.01, -0.003, 0, 0], name="sky"
+    )
+    pin.append(Camera("sky", fish, Pose.look_at((5.0, -8.0, 0.5), (5.0, -7.99, 60.0))))
+    return pin
+
+
+CLOCKS = {  # (offset s, rate) of each camera against true time
+    "cam0": (0.0, 0.0),
+    "cam1": (0.31, 6e-4),
+    "cam2": (-0.22, -8e-4),
+    "sky": (0.45, 3e-4),
+}
+
+
+def fly(
+    cams,
+    duration=24.0,
+    trajectory=None,
+    outliers=0.1,
+    seed=0,
+    clocks=CLOCKS,
+):
+    """Detections of ``cams`` watching a climbing circle, with clock offsets/rates applied
+    to the stamps and ``outliers`` of the sightings replaced by random pixels."""
+    rng = np.random.default_rng(seed)
+    traj = trajectory or CircleTrajectory((0.0, 0.0, 35.0), 25.0, 0.45, bob=8.0, bob_omega=0.7)
+    fps = {"cam0": 30.0, "cam1": 25.0, "cam2": 40.0, "sky": 50.0}
+    timing = [
+        CameraTiming(rate_hz=fps.get(c.name, 30.0), offset=0.01 * k) for k, c in enumerate(cams)
+    ]
+    sim = simulate_detections(
+        cams, [traj], duration, DetectorModel(sigma_px=SIGMA_PX, p_miss=0.05, false_per_frame=0.3),
+        timing, seed=seed,
+    )  # fmt: skip
+    frames = []
+    for fr in sim.frames:
+        off, rate = clocks.get(fr.camera, (0.0, 0.0))
+        uv = fr.uv.copy()
+        bad = rng.random(len(uv)) < outliers
+        uv[bad] = rng.uniform([0, 0], [1000, 900], (int(bad.sum()), 2))
+        # camera clock: t_true = (1 + rate) t_local + offset
+        local = (fr.stamp - off) / (1.0 + rate)
+        frames.append(
+            DetectionFrame(
+                fr.camera, local, Detections(uv, fr.detections.area, fr.detections.intensity)
+            )
+        )
+    frames.sort(key=lambda f: (f.stamp, f.camera))
+    return frames
+
+
+def survey(cams):
+    return SurveyScale({c.name: c.center for c in cams})
+
+
+def intr(cams):
+    return {c.name: c.intrinsics for c in cams}
+
+
+@pytest.fixture(scope="module")
+def rig_and_result():
+    cams = small_rig()
+    res = self_calibrate(fly(cams), intr(cams), survey(cams))
+    return cams, res
+
+
+def test_camera_centres_agree_with_the_survey_to_a_thousandth_of_the_array(rig_and_result):
+    cams, res = rig_and_result
+    assert set(res.cameras) == {c.name for c in cams} and not res.excluded
+    truth = np.array([c.center for c in cams])
+    est = np.array([res.cameras[c.name].center for c in cams])
+    # the issue's target: 0.1 % of the array's size after the similarity fix
+    assert np.max(np.linalg.norm(est - truth, axis=1)) < 1e-3 * SPREAD_M * 1.5
+
+
+def test_orientations_agree_within_a_pixel_of_angle(rig_and_result):
+    cams, res = rig_and_result
+    for c in cams:
+        R = res.cameras[c.name].pose.rotation
+        angle = math.acos(min(1.0, (np.trace(R.T @ c.pose.rotation) - 1) / 2))
+        assert angle < 1.0 / c.focal_px, c.name  # observed: a third of that
+
+
+def test_clock_offsets_and_rates_are_recovered_relative_to_the_reference(rig_and_result):
+    cams, res = rig_and_result
+    ref_off, ref_rate = CLOCKS[res.reference]
+    for name, rep in res.reports.items():
+        off, rate = CLOCKS[name]
+        # relative clock (reference reading of a camera's stamp): see the module docstring.
+        # 5 ms is the time the UAV (11 m/s) needs to cross a pixel at 40 m; a rate error
+        # of 2.5e-4 drifts that much over the 24 s flight
+        assert rep.offset == pytest.approx((off - ref_off) / (1 + ref_rate), abs=5e-3), name
+        assert rep.rate == pytest.approx((rate - ref_rate) / (1 + ref_rate), abs=2.5e-4), name
+
+
+def test_residuals_match_the_injected_pixel_noise(rig_and_result):
+    _, res = rig_and_result
+    for name, rep in res.reports.items():
+        # 2D rms of unit-sigma pixel noise is sqrt(2); the fit absorbs a little of it
+        assert 0.8 * SIGMA_PX < rep.rms_px < 1.3 * math.sqrt(2) * SIGMA_PX, name
+        assert rep.n_inliers > 0.7 * rep.n_sightings, name
+
+
+def test_baseline_fixes_the_scale_and_a_z_up_frame_at_the_first_camera():
+    cams = small_rig()
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    res = self_calibrate(fly(cams), intr(cams), BaselineScale("cam0", "cam1", d))
+    c = {n: cam.center for n, cam in res.cameras.items()}
+    assert np.allclose(c["cam0"], 0.0, atol=1e-9)
+    assert np.linalg.norm(c["cam1"] - c["cam0"]) == pytest.approx(d, rel=1e-4)
+    truth = np.array([cam.center for cam in cams])
+    est = np.array([c[cam.name] for cam in cams])
+    s, Q, _ = similarity(est, truth)
+    assert s == pytest.approx(1.0, abs=2e-3)
+    # the world z is the normal of the cameras' plane: the rig's heights tilt it by atan(dz/r)
+    tilt = math.degrees(math.acos(abs(Q[2, 2])))
+    assert tilt < 5.0
+    assert np.mean(res.trajectory[:, 2]) > 0  # the flight is above the ground plane
+
+
+def test_a_camera_whose_stamps_fit_no_clock_is_excluded_and_named():
+    cams = small_rig()
+    frames = fly(cams, duration=12.0)
+    rng = np.random.default_rng(5)
+    # cam2's stamps scrambled: every frame carries some other frame's time
+    own = [f for f in frames if f.camera == "cam2"]
+    stamps = np.sort(rng.permutation([f.stamp for f in own]))
+    shuffled = rng.permutation(len(own))
+    scrambled = [
+        DetectionFrame("cam2", float(stamps[i]), own[j].detections) for i, j in enumerate(shuffled)
+    ]
+    frames = [f for f in frames if f.camera != "cam2"] + scrambled
+    frames.sort(key=lambda f: f.stamp)
+    res = self_calibrate(frames, intr(cams), survey([c for c in cams if c.name != "cam2"]))
+    assert "cam2" in res.excluded and "cam2" not in res.cameras
+    truth = {c.name: c.center for c in cams}
+    for name, cam in res.cameras.items():
+        # not wrecked: the 12 s flight's own accuracy (~0.15 m), not metres
+        assert np.linalg.norm(cam.center - truth[name]) < 0.4, name
+
+
+def test_a_camera_without_intrinsics_is_named_and_the_others_placed():
+    cams = small_rig()
+    given = {c.name: c.intrinsics for c in cams if c.name != "sky"}
+    res = self_calibrate(fly(cams, duration=12.0), given, survey(cams))
+    assert res.excluded["sky"] == "sky: no intrinsics"
+    assert set(res.cameras) == {"cam0", "cam1", "cam2"}
+
+
+def test_a_camera_that_saw_too_little_of_the_flight_is_named():
+    cams = small_rig()
+    frames = [f for f in fly(cams, duration=12.0) if f.camera != "sky" or f.stamp < 0.3]
+    res = self_calibrate(frames, intr(cams), survey(cams[:3]))
+    assert "sky" in res.excluded and "sky" not in res.cameras
+    assert "need" in res.excluded["sky"]
+
+
+def test_a_straight_flight_is_refused_as_degenerate():
+    cams = small_rig()
+    line = LinearTrajectory((-30.0, -10.0, 30.0), (6.0, 2.0, 0.5))
+    with pytest.raises(SelfCalError, match="degenerate flight"):
+        self_calibrate(
+            fly(cams, duration=10.0, trajectory=line, outliers=0.0), intr(cams), survey(cams)
+        )
+
+
+def test_refining_intrinsics_recovers_a_mis_stated_focal_length():
+    cams = small_rig()
+    given = dict(intr(cams))
+    wrong = cams[1].intrinsics
+    K = wrong.K.copy()
+    K[0, 0] *= 1.02
+    K[1, 1] *= 1.02
+    given["cam1"] = Intrinsics(wrong.width, wrong.height, K, wrong.model, wrong.D, wrong.name)
+    res = self_calibrate(fly(cams), given, survey(cams), SelfCalParams(refine_intrinsics=True))
+    # a 2 % error shrinks below 1 % (the flight constrains focal lengths weakly; the
+    # 3 % prior keeps the others where they were given)
+    assert res.cameras["cam1"].intrinsics.fx == pytest.approx(cams[1].intrinsics.fx, rel=1e-2)
+    assert res.cameras["cam0"].intrinsics.fx == pytest.approx(cams[0].intrinsics.fx, rel=1e-2)
+
+
+def test_tracks_link_a_moving_spot_through_clutter_and_drop_the_clutter():
+    cam = small_rig()[0]
+    rng = np.random.default_rng(2)
+    frames = []
+    for k in range(60):
+        t = k / 30.0
+        spot = np.array([[300.0 + 200.0 * t, 400.0 + 50.0 * t]])
+        clutter = rng.uniform([0, 0], [1280, 960], (3, 2))
+        uv = np.vstack([spot, clutter])
+        frames.append(DetectionFrame("cam0", t, Detections(uv, np.ones(4), np.ones(4))))
+    tr = link_tracks("cam0", cam.intrinsics, frames, 0.0, SelfCalParams())
+    assert tr.n_tracks == 1 and len(tr) == 60
+    assert np.allclose(tr.uv[:, 0], 300.0 + 200.0 * tr.t)

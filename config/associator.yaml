@@ -12,7 +12,7 @@ associator:
       tolerance: 0.003              # s; a frame this close joins a set as it is (nearest: ~half a frame)
       max_latency: 0.1              # s (in stamps); a set goes out without a camera this late
       reference_camera: ""          # whose exposures stamp the sets; "" = first live camera
-      max_interpolation_gap: 0.05   # s; longest gap between two frames to interpolate across
+      max_interpolation_gap: 0.1    # s; longest gap between two frames to interpolate across (> frame interval)
       tracklet_gate_px: 25.0        # px; largest image motion of a UAV between two frames
     # Symmetric epipolar transfer error (NIR landing paper eq. 5), matching matrix (eq. 6).
     epipolar_metric: "sphere"       # sphere: on the viewing sphere (any lens); image: undistorted px

@@ -82,8 +82,9 @@ class FrameSetParams:
         "", "camera whose exposures set the frame-set stamps (empty: the first live camera)"
     )
     max_interpolation_gap: float = param(
-        0.05,
-        "longest gap (s) between two frames of a camera that may be interpolated across",
+        0.1,
+        "longest gap (s) between two frames of a camera that may be interpolated across "
+        "(at least one frame interval of the slowest camera, with its jitter)",
         min=0.0,
     )
     tracklet_gate_px: float = param(

@@ -395,12 +395,13 @@ def image_to_msg(img: np.ndarray, stamp: float, frame_id: str, types: MessageTyp
 
 # PNG settings for dark, sparse frames (NIR): no row filter and run-length deflate
 # are both smaller and 3-5x faster to encode than libpng's default adaptive filters
-# on mostly-zero images; decoding is ordinary PNG.
-PNG_SPARSE = (
-    cv2.IMWRITE_PNG_STRATEGY,
-    cv2.IMWRITE_PNG_STRATEGY_RLE,
-    cv2.IMWRITE_PNG_FILTER,
-    cv2.IMWRITE_PNG_FILTER_NONE,
+# on mostly-zero images; decoding is ordinary PNG. The filter flag only exists from
+# OpenCV 4.11 on (Jazzy's python3-opencv is 4.6): older builds get the RLE strategy
+# alone, still a valid and smaller PNG.
+PNG_SPARSE = (cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE) + (
+    (cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE)
+    if hasattr(cv2, "IMWRITE_PNG_FILTER")
+    else ()
 )
 
 

@@ -185,3 +185,19 @@ def test_a_missing_calibration_folder_is_a_one_line_error(flight, tmp_path, caps
     )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
+
+
+def test_a_repeated_frame_stamp_is_reported_with_the_line(flight, tmp_path, capsys):
+    lines = (flight / "detections.csv").read_text().splitlines()
+    cam0 = [ln for ln in lines[1:] if ",cam0," in ln]
+    first_stamp = cam0[0].split(",")[0]
+    repeat = [ln for ln in cam0 if ln.startswith(first_stamp + ",")]
+    p = tmp_path / "dup.csv"
+    # The first cam0 frame appears again after the second one.
+    second = next(
+        i for i, ln in enumerate(lines) if ",cam0," in ln and not ln.startswith(first_stamp + ",")
+    )
+    p.write_text("\n".join(lines[: second + 1] + repeat + lines[second + 1 :]) + "\n")
+    code, err = _run_bad(flight, p, capsys, "--max-bad-rows", "0")
+    assert code == 2 and err.count("\n") == 1
+    assert "dup.csv:" in err and f"stamp {float(first_stamp)!r} goes back" in err

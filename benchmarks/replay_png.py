@@ -43,19 +43,26 @@ def compressed_frames(bag: Path) -> list:
     return out
 
 
-def time_decode(bufs: list, flag: int, threads: int = 1) -> float:
-    """Seconds to decode every buffer (best of 2, to keep disk cache effects out)."""
-    best = float("inf")
-    for _ in range(2):
-        t = time.perf_counter()
-        if threads == 1:
-            for b in bufs:
-                cv2.imdecode(b, flag)
-        else:
-            with cf.ThreadPoolExecutor(threads) as pool:
-                for _ in pool.map(lambda b: cv2.imdecode(b, flag), bufs):
-                    pass  # results dropped as they come: only the decode is timed
-        best = min(best, time.perf_counter() - t)
+def decode_once(bufs: list, flag: int, threads: int) -> float:
+    """Seconds to decode every buffer once, in ``threads`` threads."""
+    t = time.perf_counter()
+    if threads == 1:
+        for b in bufs:
+            cv2.imdecode(b, flag)
+    else:
+        with cf.ThreadPoolExecutor(threads) as pool:
+            for _ in pool.map(lambda b: cv2.imdecode(b, flag), bufs):
+                pass  # results dropped as they come: only the decode is timed
+    return time.perf_counter() - t
+
+
+def time_decodes(bufs: list, variants: dict, repeats: int = 5) -> dict:
+    """Best-of-``repeats`` seconds per variant, the variants interleaved so that load
+    drifting on a shared machine hits them alike."""
+    best = {k: float("inf") for k in variants}
+    for _ in range(repeats):
+        for name, (flag, threads) in variants.items():
+            best[name] = min(best[name], decode_once(bufs, flag, threads))
     return best
 
 
@@ -96,21 +103,18 @@ def main() -> int:
         n = len(bufs)
         mean_kb = sum(b.size for b in bufs) / n / 1024
         print(f"{n} PNG frames, mean {mean_kb:.0f} kB")
-        base = time_decode(bufs, cv2.IMREAD_GRAYSCALE)
-        unchanged = time_decode(bufs, cv2.IMREAD_UNCHANGED)
-        pooled = time_decode(bufs, cv2.IMREAD_UNCHANGED, threads=args.workers)
-        print(
-            f"baseline cv2.imdecode IMREAD_GRAYSCALE, 1 thread: {n / base:.0f} frames/s "
-            f"({1000 * base / n:.2f} ms/frame)"
-        )
-        print(
-            f"cv2.imdecode IMREAD_UNCHANGED, 1 thread: {n / unchanged:.0f} frames/s "
-            f"({base / unchanged:.2f}x baseline)"
-        )
-        print(
-            f"cv2.imdecode IMREAD_UNCHANGED, {args.workers} threads: {n / pooled:.0f} frames/s "
-            f"({base / pooled:.2f}x baseline)"
-        )
+        variants = {
+            "IMREAD_GRAYSCALE, 1 thread": (cv2.IMREAD_GRAYSCALE, 1),
+            "IMREAD_UNCHANGED, 1 thread": (cv2.IMREAD_UNCHANGED, 1),
+            f"IMREAD_UNCHANGED, {args.workers} threads": (cv2.IMREAD_UNCHANGED, args.workers),
+        }
+        times = time_decodes(bufs, variants)
+        base = times["IMREAD_GRAYSCALE, 1 thread"]
+        for name, sec in times.items():
+            print(
+                f"cv2.imdecode {name}: {n / sec:.0f} frames/s ({1000 * sec / n:.2f} ms/frame, "
+                f"{base / sec:.2f}x the IMREAD_GRAYSCALE single-thread baseline)"
+            )
         del bufs
         for ex in ("thread", "process"):
             load0 = os.getloadavg()[0]

@@ -90,3 +90,32 @@ def test_bad_input_exits_2_with_one_line(tracks_csv, fast_config, capsys, args, 
     assert main(["uplink", *args, "--config", str(fast_config)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("uav-camera-array: ") and message in err[-1]
+
+
+def test_shared_parameters_of_the_other_nodes_are_ignored(tracks_csv, tmp_path):
+    """``/**`` in pipeline.yaml names calib_dir for the other nodes; the uplink runs on
+    the package's whole config folder as the ROS node (which ignores them) does."""
+    from uav_camera_array.pipeline import find_data
+
+    folder = tmp_path / "config"
+    folder.mkdir()
+    for name in ("pipeline.yaml", "mavlink_uplink.yaml"):
+        (folder / name).write_text((find_data("config") / name).read_text())
+    (folder / "zz_fast.yaml").write_text(
+        "mavlink_uplink:\n  ros__parameters:\n    max_rate: 500.0\n    timesync: {enabled: false}\n"
+    )
+    with AutopilotPeer() as peer:
+        rc = main(
+            ["uplink", str(tracks_csv), "--connection", f"udpout:127.0.0.1:{peer.port}"]
+            + ["--config", str(folder), "--speed", "4"]
+        )
+        got = peer.wait_for("ODOMETRY", count=1, timeout=2.0)
+    assert rc == 0 and got
+
+
+def test_an_unknown_name_in_the_uplinks_own_section_is_still_an_error(tracks_csv, tmp_path, capsys):
+    path = tmp_path / "uplink.yaml"
+    path.write_text("mavlink_uplink:\n  ros__parameters:\n    calib_dir: x\n")
+    args = ["uplink", str(tracks_csv), "--connection", "udpout:127.0.0.1:9", "--config", str(path)]
+    assert main(args) == 2
+    assert "unknown parameter calib_dir" in capsys.readouterr().err.strip().splitlines()[-1]

@@ -13,10 +13,12 @@ package's ``config/``); ``--connection`` overrides ``link.connection``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -79,14 +81,30 @@ def _choose_track(path: Path) -> tuple[int, int]:
     return track, n
 
 
+def _node_parameters(paths: list[Path]) -> dict[str, Any]:
+    """The ``mavlink_uplink`` parameters of these files, as the ROS node would take them.
+
+    ``/**`` (``config/pipeline.yaml``) also carries what only the other nodes declare
+    (``calib_dir``, ``cameras``, ``use_sim_time``); the node ignores those undeclared
+    overrides, so they are dropped here too. Names under the node's own section stay
+    checked strictly. Raises :class:`~uav_camera_array.config.ConfigError` for a
+    file that cannot be read or parsed.
+    """
+    files = config.load_parameter_files(paths)
+    known = {f.name for f in dataclasses.fields(UplinkParams)}
+    own = config.unflatten(files.get(NODE_NAME.lstrip("/"), {}))
+    foreign = set(config.unflatten(files.get("**", {}))) - known - set(own)
+    params = config.unflatten(config.load_parameters(paths, NODE_NAME))
+    return {k: v for k, v in params.items() if k not in foreign}
+
+
 def run(args: argparse.Namespace) -> int:
     if not args.speed > 0 or not np.isfinite(args.speed):
         raise UplinkCommandError(f"--speed: must be a positive number, got {args.speed}")
     paths = args.config
     if paths is None:
         paths = default_config_paths()
-    params = config.load_parameters(paths, NODE_NAME) if paths else {}
-    params = config.unflatten(params)
+    params = _node_parameters(paths) if paths else {}
     params.setdefault("link", {})["connection"] = args.connection
     source = ", ".join(map(str, paths)) if paths else NODE_NAME
     settings = config.from_parameters(UplinkParams, params, source)

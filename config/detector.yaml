@@ -8,6 +8,12 @@ detector:
     # anti-UAV paper 3.2, 4.2). Visible-light / fisheye scenarios want vibe.
     method: "spot"
 
+    # The node's own settings (beside the detector's): ROI mode from the tracker.
+    roi_from_tracks: true           # search around the tracks' reprojections when there are tracks
+    prediction_max_age: 0.5         # s; older /uav/tracks are ignored (full-frame search)
+    roi_margin: 0.0                 # px; keep predictions this far outside the image
+    diagnostics_period: 1.0         # s, period of /diagnostics
+
     spot:
       # Foreground threshold. 0 = adaptive: local background + threshold_sigma * noise
       # sigma, both estimated on a sparse sample of each frame; > 0: a fixed level, DN.

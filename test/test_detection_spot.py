@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from render_helpers import add_spots, match, noise_frame, quantise, random_centres
 
-from uav_camera_array.detection import SpotDetector, SpotParams, make_detector
+from uav_camera_array.detection import DetectionError, SpotDetector, SpotParams, make_detector
 from uav_camera_array.detection.spot import cluster_points, estimate_background
 
 
@@ -258,6 +258,13 @@ def test_predictions_outside_the_image_or_nan_are_ignored():
     found = det.detect(img, pred)
     assert not det.last_full_frame
     assert len(found) == 2
+
+
+def test_badly_shaped_predictions_are_refused():
+    img, _ = _roi_scene()
+    det = SpotDetector()
+    with pytest.raises(DetectionError, match="predicted_uv"):
+        det.detect(img, np.zeros((3, 3)))
 
 
 def test_factory_builds_the_configured_spot_detector():

@@ -431,18 +431,21 @@ class SpotDetector:
         """Spots in one frame; with ``predicted_uv`` (M, 2) search only around those positions.
 
         Raises:
-            DetectionError: the frame is unusable (see :class:`FrameSanitizer`) or
-                smaller than the centroid / ROI window.
+            DetectionError: the frame is unusable (see :class:`FrameSanitizer`),
+                smaller than the centroid / ROI window, or ``predicted_uv`` is not (M, 2).
         """
         img, changed = self.frames(image)
         if changed:
             self.background = None
         p = self.params
-        pred = (
-            None
-            if predicted_uv is None
-            else np.asarray(predicted_uv, dtype=np.float64).reshape(-1, 2)
-        )
+        pred = None
+        if predicted_uv is not None:
+            pred = np.asarray(predicted_uv, dtype=np.float64)
+            if pred.size % 2 or (pred.ndim == 2 and pred.shape[1] != 2) or pred.ndim > 2:
+                raise DetectionError(
+                    f"{self.frames.name}: predicted_uv: expected shape (M, 2), got {pred.shape}"
+                )
+            pred = pred.reshape(-1, 2)
         roi_due = self.background is not None and self._since_full < p.full_frame_interval
         if pred is not None and roi_due:
             found, lost = self._detect_roi(img, pred)

@@ -8,9 +8,9 @@ background pixel, with probability 1/phi, replaces one of its own samples chosen
 at random and, independently with probability 1/phi, one random sample of a
 random 8-neighbour (spatial propagation, which absorbs ghosts and slow drift).
 
-Vectorised: classification loops over the N samples only (three OpenCV calls on
-the whole frame per sample); the random updates are Bernoulli processes drawn
-from a seeded ``numpy.random.Generator``, so runs repeat exactly.
+Vectorised: classification loops over the N samples only (three OpenCV calls per
+sample on strips of the frame); the random updates are drawn from a seeded
+``numpy.random.Generator``, so runs repeat exactly.
 
 After ViBe, as in the paper's 4.2, a morphological closing and a regional
 merge join the pieces spinning propellers split a UAV into: foreground pixels
@@ -176,8 +176,7 @@ class VibeDetector:
         if prev > 0 and abs(level / prev - 1.0) > p.illumination_ratio:
             self._rescale(level / prev)
         self.level = level
-        count = self._matches(img)
-        fg = cv2.compare(count, p.min_matches, cv2.CMP_LT)
+        fg = self._classify_and_update(img)
         if p.reinit_fraction < 1.0 and cv2.countNonZero(fg) > p.reinit_fraction * fg.size:
             log.warning(
                 "%s: %.0f%% of the frame is foreground (illumination change?); background model re-initialised",
@@ -187,7 +186,6 @@ class VibeDetector:
             self.reinitialisations += 1
             self.initialise(img)
             return Detections.empty()
-        self._update(img, fg)
         return self._blobs(img, fg)
 
     def initialise(self, img: np.ndarray) -> None:
@@ -196,67 +194,81 @@ class VibeDetector:
 
     # ------------------------------------------------------------------ ViBe
 
-    def _matches(self, img: np.ndarray) -> np.ndarray:
-        """Per pixel, how many samples lie within R (saturating uint8).
+    def _classify_and_update(self, img: np.ndarray) -> np.ndarray:
+        """ViBe's classification and conservative update; returns the foreground mask (0/255).
 
-        Strip by strip (64 rows, a few hundred kB) so the running count and the
-        scratch buffers stay in the CPU cache while the N sample planes stream
-        through: a third less memory traffic than whole-frame passes.
-        """
-        assert self.model is not None
-        r = self.params.radius
-        h, w = img.shape
-        count = np.zeros(img.shape, np.uint8)
-        diff = np.empty((_STRIP, w), np.uint8)
-        hit = np.empty_like(diff)
-        for y in range(0, h, _STRIP):
-            c = count[y : y + _STRIP]
-            im = img[y : y + _STRIP]
-            d = diff[: im.shape[0]]
-            t = hit[: im.shape[0]]
-            for sample in self.model[:, y : y + _STRIP]:
-                cv2.absdiff(im, sample, dst=d)
-                cv2.threshold(d, r - 1, 1, cv2.THRESH_BINARY_INV, dst=t)  # 1 where |d| < R
-                cv2.add(c, t, dst=c)
-        return count
+        Classification: a pixel is background when at least #min of its N samples
+        lie within R. Update (Barnich 2011, 3.3-3.4): each background pixel, with
+        probability 1/phi, writes its value into a random sample of its own model
+        and, independently with probability 1/phi, into a random sample of a
+        random 8-neighbour's model.
 
-    def _update(self, img: np.ndarray, fg: np.ndarray) -> None:
-        """Conservative random update with spatial propagation (Barnich 2011, 3.3-3.4).
-
-        Each background pixel, with probability 1/phi, writes its value into a
-        random sample of its own model and, independently with probability 1/phi,
-        into a random sample of a random 8-neighbour's model. The updating pixels
-        are ``-HW ln(1 - 1/phi)`` uniform draws with replacement (so each pixel is
-        drawn at least once with probability exactly 1/phi). The sample index and
-        the neighbour direction are drawn once per frame for all of them: for each
-        pixel that is the same uniform choice, independent from frame to frame,
-        that ViBe makes, and it keeps the writes inside one 2 MB sample plane
-        instead of scattering them over the whole 40 MB model (there, cache misses
-        cost more than the whole update).
+        Both run strip by strip (64 rows, a few hundred kB), so the running count,
+        the scratch buffers and the strip of the sample planes being updated are
+        still in the CPU cache. The updating pixels of a strip are
+        ``-rows*W ln(1 - 1/phi)`` uniform draws with replacement (each pixel is
+        drawn at least once with probability exactly 1/phi). The sample index
+        and the neighbour direction are drawn once per frame for all pixels: for
+        each pixel that is the same uniform choice, independent from frame to
+        frame, that ViBe makes, and it keeps the writes inside one sample plane.
         """
         assert self.model is not None
         p = self.params
         n, h, w = self.model.shape
-        hw = h * w
-        draws = (
-            max(int(round(-hw * np.log1p(-1.0 / p.subsampling))), 1) if p.subsampling > 1 else hw
-        )
-        flat_img = img.reshape(-1)
-        flat_fg = fg.reshape(-1)
+        r = p.radius
+        count = np.empty(img.shape, np.uint8)
+        fg = np.empty(img.shape, np.uint8)
+        diff = np.empty((_STRIP, w), np.uint8)
+        hit = np.empty_like(diff)
+        own = self.model[int(self.rng.integers(n))]
+        prop = self.model[int(self.rng.integers(n))]
+        dy, dx = (int(v) for v in _NEIGHBOURS[int(self.rng.integers(8))])
+        rate = -np.log1p(-1.0 / p.subsampling) if p.subsampling > 1 else np.inf
+        for y in range(0, h, _STRIP):
+            rows = min(_STRIP, h - y)
+            c = count[y : y + rows]
+            c.fill(0)
+            im = img[y : y + rows]
+            d = diff[:rows]
+            t = hit[:rows]
+            for sample in self.model[:, y : y + rows]:
+                cv2.absdiff(im, sample, dst=d)
+                cv2.threshold(d, r - 1, 1, cv2.THRESH_BINARY_INV, dst=t)  # 1 where |d| < R
+                cv2.add(c, t, dst=c)
+            f = fg[y : y + rows]
+            cv2.compare(c, p.min_matches, cv2.CMP_LT, dst=f)
+            self._update_strip(im, f, own[y : y + rows], prop, y, dy, dx, rate)
+        return fg
+
+    def _update_strip(
+        self,
+        im: np.ndarray,
+        f: np.ndarray,
+        own: np.ndarray,
+        prop: np.ndarray,
+        y: int,
+        dy: int,
+        dx: int,
+        rate: float,
+    ) -> None:
+        """Random conservative update of one strip (rows ``y``.. of the frame)."""
+        rows, w = im.shape
+        size = rows * w
+        draws = size if not np.isfinite(rate) else max(int(round(size * rate)), 1)
+        flat_im = im.reshape(-1)
+        flat_f = f.reshape(-1)
         # Own model.
-        plane = self.model[int(self.rng.integers(n))].reshape(-1)
-        pos = self.rng.integers(0, hw, draws) if p.subsampling > 1 else np.arange(hw)
-        pos = pos[flat_fg[pos] == 0]
-        plane[pos] = flat_img[pos]
-        # Spatial propagation: into the same random neighbour of every drawn pixel.
-        plane = self.model[int(self.rng.integers(n))].reshape(-1)
-        dy, dx = _NEIGHBOURS[int(self.rng.integers(8))]
-        src = self.rng.integers(0, hw, draws) if p.subsampling > 1 else np.arange(hw)
-        src = src[flat_fg[src] == 0]
-        target = src + (dy * w + dx)
-        col = src % w + dx
-        ok = (target >= 0) & (target < hw) & (col >= 0) & (col < w)
-        plane[target[ok]] = flat_img[src[ok]]
+        pos = self.rng.integers(0, size, draws) if np.isfinite(rate) else np.arange(size)
+        pos = pos[flat_f[pos] == 0]
+        own.reshape(-1)[pos] = flat_im[pos]
+        # Spatial propagation into the neighbour (dy, dx), which may lie in the next strip.
+        src = self.rng.integers(0, size, draws) if np.isfinite(rate) else np.arange(size)
+        src = src[flat_f[src] == 0]
+        h = prop.shape[0]
+        ty = y + src // w + dy
+        tx = src % w + dx
+        ok = (ty >= 0) & (ty < h) & (tx >= 0) & (tx < w)
+        prop.reshape(-1)[ty[ok] * w + tx[ok]] = flat_im[src[ok]]
 
     def _rescale(self, gain: float) -> None:
         """Scale every sample by the brightness ratio of a sudden global illumination change."""

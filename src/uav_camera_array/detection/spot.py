@@ -143,7 +143,13 @@ class Background:
     tile: int
     sigma: float
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_grid", self._pad())
+
     def _padded(self) -> np.ndarray:
+        return self._grid  # type: ignore[attr-defined]
+
+    def _pad(self) -> np.ndarray:
         """The level grid with one tile of linear extrapolation on every side."""
         lv = self.level
         if lv.shape[1] > 1:
@@ -358,15 +364,13 @@ def _gaussian_centroid(
         sw2 = np.full((1, k, 1, 1), min(2.25, s_max2))
     total = np.ones((2, k, 1, 1))
     for _ in range(iterations):
-        w = np.exp((o - c) ** 2 * (-0.5 / sw2))  # (2, K, 1, n): column and row weights
-        # Separable weight: the column profile weighted by the row weights and vice versa.
-        # (einsum, not matmul: matmul hands these tiny products to a threaded BLAS,
-        # whose thread wake-ups cost more than the arithmetic.)
+        w = np.exp(np.square(o - c) * (-0.5 / sw2))  # (2, K, 1, n): column and row weights
         w2 = w[:, :, 0, :]
+        # Separable weight: the column profile weighted by the row weights and vice
+        # versa (einsum, not matmul: matmul hands these tiny products to a threaded
+        # BLAS, whose thread wake-ups cost more than the arithmetic).
         prof = np.einsum("aki,akij->akj", w2[::-1], both) * w2
-        mom = np.einsum("akj,akjt->akt", prof, basis)[
-            :, :, None, :
-        ]  # (2, K, 1, 3): sum, first and second moment
+        mom = np.einsum("akj,akjt->akt", prof, basis)[:, :, None, :]  # sum, first, second moment
         total = mom[..., :1]
         m = mom[..., 1:2] / total
         if fixed:
@@ -375,7 +379,7 @@ def _gaussian_centroid(
             p2 = (mom[..., 2:3] / total - m * m).mean(axis=0, keepdims=True)
             p2 = np.minimum(np.maximum(p2, 0.05), 0.9 * sw2)
             s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), 0.16), s_max2)
-        c = np.minimum(np.maximum(c + (s2 + sw2) / sw2 * (m - c), -0.5 * half), 0.5 * half)
+        c = np.minimum(np.maximum(c + (1.0 + s2 / sw2) * (m - c), -0.5 * half), 0.5 * half)
         sw2 = s2
     bad = ~(total[:, :, 0, 0] > 0).all(axis=0)
     dx, dy = c[0, :, 0, 0], c[1, :, 0, 0]
@@ -562,10 +566,12 @@ class SpotDetector:
         iy, ix = np.divmod(peak_at, 2 * r + 1)  # top-left of the centroid window in the block
         px = x0 + ix + half
         py = y0 + iy + half
-        if p.threshold > 0:
-            thr = np.full(k, float(p.threshold))
-        else:
-            thr = bg.at(px, py) + p.threshold_sigma * bg.sigma
+        level = bg.at(px, py)
+        thr = (
+            np.full(k, float(p.threshold))
+            if p.threshold > 0
+            else level + p.threshold_sigma * bg.sigma
+        )
         if not (peak > thr).all():
             return Detections.empty(), True
         area = np.count_nonzero(search > thr[:, None], axis=1).astype(np.float64)
@@ -587,8 +593,15 @@ class SpotDetector:
         ar = np.arange(m) - half
         off = np.broadcast_to(ar, (k, m))
         if not keep.all():
-            win, px, py, area, off = win[keep], px[keep], py[keep], area[keep], off[keep]
-        found = self._refine_windows(win, off, off, px, py, area, bg)
+            win, px, py, area, off, level = (
+                win[keep],
+                px[keep],
+                py[keep],
+                area[keep],
+                off[keep],
+                level[keep],
+            )
+        found = self._refine_windows(win, off, off, px, py, area, bg, level)
         return found, len(found) < len(px)
 
     # ------------------------------------------------------------------ sub-pixel
@@ -608,6 +621,7 @@ class SpotDetector:
         py: np.ndarray,
         area: np.ndarray,
         bg: Background,
+        level: np.ndarray | None = None,
     ) -> Detections:
         """Background, peak test and sub-pixel centre of candidates with peaks (px, py).
 
@@ -616,7 +630,7 @@ class SpotDetector:
         """
         p = self.params
         half = p.window
-        local = _border_background(win, bg.at(px, py), bg.sigma)
+        local = _border_background(win, bg.at(px, py) if level is None else level, bg.sigma)
         g = win - local[:, None, None]
         k = g.shape[0]
         cy = -oy[:, 0]

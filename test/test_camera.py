@@ -96,7 +96,12 @@ def test_normalized_matches_opencv_undistort_points(model):
     cam = Camera("c", intr, random_pose(rng))
     uv = cam.project_camera(sample_camera_points(rng, model, 2000))
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 500, 1e-12)
-    ref = cv2.undistortPoints(uv.reshape(-1, 1, 2), intr.K, intr.D, None, None, None, criteria)
+    # OpenCV 4 (Jazzy: 4.6 / pip 4.10) takes the criteria in undistortPointsIter only;
+    # OpenCV 5 folded it into undistortPoints and dropped the Iter variant.
+    if hasattr(cv2, "undistortPointsIter"):
+        ref = cv2.undistortPointsIter(uv.reshape(-1, 1, 2), intr.K, intr.D, None, None, criteria)
+    else:
+        ref = cv2.undistortPoints(uv.reshape(-1, 1, 2), intr.K, intr.D, None, None, None, criteria)
     # OpenCV's fixed-point iteration converges linearly; given 500 steps it ends far
     # below 1e-9 (1.4e-6 px at f = 1400 px).
     np.testing.assert_allclose(cam.normalized(uv), ref.reshape(-1, 2), rtol=0, atol=1e-9)
@@ -236,7 +241,9 @@ def test_project_jacobian_point_and_pose_match_finite_differences(model):
     cam = Camera("c", make_intrinsics(model), random_pose(rng))
     Xw = cam.camera_to_world(sample_camera_points(rng, model, 200))
     uv, J_point, J_pose = cam.project_jacobian(Xw)
-    np.testing.assert_array_equal(uv, cam.project(Xw))
+    # Same formula as project; equal to rounding only: NumPy 1.26 (Jazzy) picks its SIMD
+    # loops by the arrays' memory alignment, so repeated calls differ in the last ulp.
+    np.testing.assert_allclose(uv, cam.project(Xw), rtol=0, atol=1e-9)
     depth = np.linalg.norm(Xw - cam.center, axis=1)
     fd_point = central_difference(cam.project, Xw, 1e-5 * depth)
     scale = np.abs(J_point).max(axis=(1, 2), keepdims=True)

@@ -174,3 +174,38 @@ def test_selfcal_refuses_a_baseline_camera_that_is_not_in_the_flight(tmp_path, c
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--baseline: camera nosuch has no detections" in err[0]
+
+
+def test_intrinsics_from_an_image_folder_writes_camera_info_report_and_coverage(tmp_path, capsys):
+    from test_calibration_intrinsics import PINHOLE, rendered
+
+    from uav_camera_array.calibration.io import load_camera_info
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    frames = rendered(PINHOLE, 8, seed=7)
+    for name, img in frames:
+        cv2.imwrite(str(folder / name), img)
+    cv2.imwrite(str(folder / "zz_blank.png"), np.full((480, 640), 110, np.uint8))
+    rc = main(["calibrate", "intrinsics", str(folder), "--camera", "cam", "-o", str(tmp_path / "calib"),
+               "--cols", "9", "--rows", "6", "--square", "0.03"])  # fmt: skip
+    assert rc == 0
+    intr = load_camera_info(tmp_path / "calib" / "cam.yaml")
+    assert intr.model == "plumb_bob" and intr.fx == pytest.approx(520.0, rel=5e-3)
+    report = json.loads((tmp_path / "calib" / "cam_intrinsics_report.json").read_text())
+    assert report["views_used"] == 8 and "zz_blank.png" in report["rejected"]
+    assert len(report["per_image_rms_px"]) == 8 and report["worst_images"]
+    assert (tmp_path / "calib" / "cam_coverage.png").read_bytes().startswith(b"\x89PNG")
+    assert "worst images" in capsys.readouterr().out
+
+
+def test_intrinsics_refuses_a_folder_without_enough_views(tmp_path, capsys):
+    folder = tmp_path / "images"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "blank.png"), np.full((480, 640), 110, np.uint8))
+    rc = main(
+        ["calibrate", "intrinsics", str(folder), "--camera", "cam", "-o", str(tmp_path / "calib")]
+    )
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "0 usable views of the board, need at least 4" in err[0]

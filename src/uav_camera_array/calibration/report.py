@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +114,47 @@ def plot_rig_and_flight(
         ax.grid(True, alpha=0.3)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot write: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)
+
+
+def plot_coverage(
+    path: str | Path,
+    size: tuple[int, int],
+    views: Sequence[Any],
+    per_view_px: Mapping[str, float],
+    title: str = "",
+) -> None:
+    """Board corners of every accepted view over the image (colour: the view's rms),
+    so gaps in the coverage (corners the distortion model was not fitted on) show.
+
+    Raises:
+        CalibrationError: if the file cannot be written.
+    """
+    plt = pyplot()
+    w, h = size
+    fig, ax = plt.subplots(figsize=(8, 8 * h / w + 0.8))
+    vmax = max(per_view_px.values(), default=1.0) or 1.0
+    sc = None
+    for v in views:
+        uv = v.image_points
+        sc = ax.scatter(uv[:, 0], uv[:, 1], s=4, c=np.full(len(uv), per_view_px.get(v.name, 0.0)),
+                        cmap="viridis", vmin=0.0, vmax=vmax)  # fmt: skip
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(title or f"board coverage: {len(views)} views")
+    if sc is not None:
+        fig.colorbar(sc, ax=ax, label="view rms reprojection error (px)", shrink=0.8)
     fig.tight_layout()
     path = Path(path)
     try:

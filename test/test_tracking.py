@@ -243,10 +243,21 @@ def test_a_light_standing_on_the_ground_is_dropped_and_not_tracked_again():
     t = np.arange(150) / 20.0
     lamp = np.array([-15.0, 0.0, 0.3])
     out = _run(tr, t, [lamp + rng.normal(0, SIGMA, 3) for _ in t])
-    reported = [k for k, ts in enumerate(out) if ts.tracks]
-    # Confirmed after 3 hits, recognised once a second of hits fits no motion.
-    assert reported and max(reported) <= 2 + 20 + 1
-    assert all(not ts.tracks for ts in out[30:])
+    # Held on probation near the ground, recognised once a second of hits fits no motion.
+    assert all(not ts.tracks for ts in out)
+    assert len(tr.clutter.points) == 1 and np.linalg.norm(tr.clutter.points[0] - lamp) < 4 * SIGMA
+    assert not tr.tracks  # and not born again there
+
+
+def test_a_uav_taking_off_from_the_ground_is_confirmed_once_it_moves():
+    p = TrackingParams(static_speed=0.3, static_time=1.0, static_max_z=2.0)
+    tr = Tracker(p)
+    t = np.arange(90) / 30.0
+    z = np.where(t < 0.4, 0.0, 2.0 * (t - 0.4))  # sits 0.4 s, then climbs at 2 m/s
+    out = _run(tr, t, [np.array([5.0, 5.0, zk]) for zk in z])
+    first = next(k for k, ts in enumerate(out) if ts.tracks)
+    assert t[first] <= 1.2  # a second of record, or above 2 m, whichever first
+    assert all(len(ts.tracks) == 1 for ts in out[first:])
 
 
 def test_a_uav_flying_slowly_overhead_is_not_taken_for_a_ground_light():

@@ -34,8 +34,13 @@ class MissDeleter:
         self.m = int(confirm_hits)
         self.n = int(confirm_window)
 
-    def reason(self, track: Track) -> str | None:
-        """Why ``track`` should be deleted now (``None`` to keep it)."""
+    def reason(self, track: Track, patient: bool = False) -> str | None:
+        """Why ``track`` should be deleted now (``None`` to keep it).
+
+        ``patient``: a tentative track that is still being watched for longer than
+        N steps (near the ground, see :class:`StaticClutterMap`); it dies only
+        when it misses more than N - M times in a row.
+        """
         speed = float(np.linalg.norm(track.x[3:]))
         sigma_v = float(np.sqrt(max(np.trace(track.P[3:, 3:]), 0.0) / 3.0))
         if track.hits >= 2 and speed > self.max_speed + 3.0 * sigma_v:
@@ -48,6 +53,8 @@ class MissDeleter:
             if track.sigma > self.max_sigma:
                 return f"uncertainty {track.sigma:.2f} m"
             return None
+        if patient:
+            return "lost while on probation" if track.misses > self.n - self.m else None
         # Tentative: it has its first N steps to collect M hits that move like a UAV.
         if len(track.window) >= self.n:
             return "not confirmed within N steps"
@@ -55,21 +62,25 @@ class MissDeleter:
             return "cannot reach M of N"
         return None
 
-    def delete(self, tracks: list[Track]) -> tuple[list[Track], list[Track]]:
-        """Split ``tracks`` into (kept, deleted)."""
+    def delete(self, tracks: list[Track], patient=None) -> tuple[list[Track], list[Track]]:
+        """Split ``tracks`` into (kept, deleted); ``patient(track) -> bool`` marks tracks on probation."""
         kept, dead = [], []
         for track in tracks:
-            (dead if self.reason(track) is not None else kept).append(track)
+            wait = bool(patient(track)) if patient is not None else False
+            (dead if self.reason(track, wait) is not None else kept).append(track)
         return kept, dead
 
 
 class StaticClutterMap:
     """World-fixed lights near the ground (runway edge lights, reflections): found, then ignored.
 
-    A confirmed track whose hits over the last ``static_time`` seconds fit a
-    velocity below ``static_speed`` while it stays below ``max_z`` (world z, m) is
-    not a flying UAV: it is deleted and its position remembered, and no track is
-    born within ``radius`` of a remembered position again. The speed comes from a
+    A track whose hits over the last ``static_time`` seconds fit a velocity below
+    ``static_speed`` while it stays below ``max_z`` (world z, m) is not a flying
+    UAV: it is deleted and its position remembered, and no track is born within
+    ``radius`` of a remembered position again. A new track below ``max_z`` is
+    therefore held on probation (:meth:`waiting`) until it has ``static_time`` of
+    hits to tell, so a ground light is never reported; a UAV taking off is
+    confirmed once it has shown it moves (or has climbed above ``max_z``). The speed comes from a
     straight-line fit to the measured points, which over a second is precise to
     centimetres per second (the filtered velocity, tuned for manoeuvres, is not).
     ``static_speed = 0`` turns this off (for UAVs that hover near the ground).
@@ -88,15 +99,25 @@ class StaticClutterMap:
     def enabled(self) -> bool:
         return self.static_speed > 0 and self.static_time > 0
 
+    def low(self, track: Track) -> bool:
+        return self.enabled and float(track.x[2]) <= self.max_z
+
+    def decided(self, track: Track) -> bool:
+        """Whether ``track`` has hits spanning ``static_time`` to judge it by."""
+        return (
+            len(track.recent) >= 3
+            and track.recent[-1][0] - track.recent[0][0] >= 0.9 * self.static_time
+        )
+
+    def waiting(self, track: Track) -> bool:
+        """A tentative track near the ground that cannot be judged yet (not to be confirmed)."""
+        return not track.confirmed and self.low(track) and not self.decided(track)
+
     def is_static(self, track: Track) -> bool:
         """Whether ``track``'s recent hits are a light standing still near the ground."""
-        if not (self.enabled and track.confirmed) or len(track.recent) < 3:
-            return False
-        if track.x[2] > self.max_z + 1.0:
-            return False  # flying: the fit below is not needed
+        if not self.enabled or track.x[2] > self.max_z + 1.0 or not self.decided(track):
+            return False  # flying, or too short a record to tell
         t = np.array([r[0] for r in track.recent])
-        if t[-1] - t[0] < 0.9 * self.static_time:
-            return False
         p = np.array([r[1] for r in track.recent])
         if p[:, 2].mean() > self.max_z:
             return False

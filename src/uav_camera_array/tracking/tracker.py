@@ -182,13 +182,17 @@ class Tracker:
                 track.misses += 1
             while track.recent and track.recent[0][0] < stamp - self.clutter.static_time:
                 track.recent.popleft()
-        self.initiator.confirm(tracks)
-        # 4. delete
-        kept, dead = self.deleter.delete(tracks)
+        # Near the ground a new track is judged on a longer record (ground lights).
+        waiting = {id(t) for t in tracks if self.clutter.waiting(t)}
+        static = {id(t) for t in tracks if self.clutter.is_static(t)}
+        self.initiator.confirm([t for t in tracks if id(t) not in waiting and id(t) not in static])
+        # 4. delete (ground lights first, so their place is remembered)
+        for t in tracks:
+            if id(t) in static:
+                self.clutter.add(t.x[:3])
+        live = [t for t in tracks if id(t) not in static]
+        kept, dead = self.deleter.delete(live, patient=lambda t: id(t) in waiting)
         kept = [t for t in kept if not self.initiator.implausible(t)]
-        for t in [t for t in kept if self.clutter.is_static(t)]:
-            self.clutter.add(t.x[:3])
-            kept.remove(t)
         kept = self._drop_duplicates(kept)
         self.deleted += len(tracks) - len(kept)
         # 5. initiate from what no track explained

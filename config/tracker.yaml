@@ -20,8 +20,9 @@ tracker:
     initial_speed_sigma: 0.0        # m/s for a newborn track; 0 = max_speed / 2
     min_measurement_sigma: 0.002    # m, floor on the triangulation's per-axis sigma
     report_tentative: false         # publish tentative tracks too
-    # Ground lights (runway edge lights, reflections): a confirmed track standing still
-    # below static_max_z for static_time is deleted and no track is born there again.
+    # Ground lights (runway edge lights, reflections): a new track below static_max_z is
+    # confirmed only once static_time of hits shows it moves; one standing still is
+    # dropped and no track is born within static_radius of it again.
     static_speed: 0.3               # m/s; 0 = off (UAVs that hover low)
     static_time: 1.0                # s
     static_max_z: 2.0               # m, world z

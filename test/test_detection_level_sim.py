@@ -124,3 +124,15 @@ def test_bad_scenarios_are_refused():
         simulate_detections(cams, HOVER, 1.0, dropouts=[Dropout("cam9", 0, 1)])
     with pytest.raises(DetectionSimError, match="rate_hz"):
         simulate_detections(cams, HOVER, 1.0, timing=CameraTiming(0.0))
+
+
+def test_scenario_trajectories_are_flown_and_their_activity_honoured():
+    from uav_camera_array.sim.trajectory import Waypoints
+
+    wp = Waypoints(
+        np.array([[-10.0, 0.0, 25.0], [10.0, 0.0, 25.0]]), np.array([10.0]), start=0.5, end=1.5
+    )
+    sim = simulate_detections(ring_rig(2), [wp], 2.0, DetectorModel(0.0, 0.0, 0.0), truth_rate=10.0)
+    stamps = sorted({float(f.stamp) for f, lab in zip(sim.frames, sim.labels) if np.any(lab == 1)})
+    assert stamps[0] >= 0.5 and stamps[-1] <= 1.5
+    assert sim.truth["stamp"].min() >= 0.5 and sim.truth["stamp"].max() <= 1.5

@@ -11,7 +11,10 @@ this is what the association and tracking benchmarks and tests run on.
 
 The small trajectory generators here (:class:`LinearTrajectory`,
 :class:`CircleTrajectory`, :func:`crossing_circles`) cover what those need;
-anything with ``position(t)`` and ``velocity(t)`` for a (T,) array of stamps works.
+anything with ``position(t)`` and ``velocity(t)`` for a (T,) array of stamps works,
+including the scenario trajectories of :mod:`.trajectory` (waypoints, glide
+slopes, circles), whose ``active(t)`` is honoured: a UAV not yet or no longer in
+the scene is neither detected nor in the truth.
 """
 
 from __future__ import annotations
@@ -287,7 +290,21 @@ def simulate_detections(
         for j, ax in enumerate("xyz"):
             rows[ax][sl] = p[:, j]
             rows["v" + ax][sl] = v[:, j]
+    if len(trajectories):
+        # Rows of UAVs not in the scene (before take-off, after leaving) are not truth.
+        rows = rows[_active(trajectories, tt).reshape(-1)]
     return DetectionLevelSim(cams, frames, labels, rows, list(trajectories))
+
+
+def _active(trajectories: Sequence[Trajectory], t: np.ndarray) -> np.ndarray:
+    """(T, U) whether each UAV is in the scene; trajectories without ``active(t)`` always are."""
+    cols = [
+        np.asarray(tr.active(t), bool).reshape(-1)
+        if hasattr(tr, "active")
+        else np.ones(t.size, bool)
+        for tr in trajectories
+    ]
+    return np.stack(cols, axis=1)
 
 
 def _camera_frames(
@@ -303,6 +320,7 @@ def _camera_frames(
             np.nan_to_num(uv.reshape(-1, 2), nan=-1e9), margin=det.margin_px
         ).reshape(T, n_uav)
         seen &= depth > 0
+        seen &= _active(trajectories, stamps)
         seen &= rng.random((T, n_uav)) >= det.p_miss
         uv = uv + rng.normal(0.0, det.sigma_px, uv.shape)
     w, h = cam.intrinsics.width, cam.intrinsics.height

@@ -65,6 +65,9 @@ log = logging.getLogger(__name__)
 # Bearings more than this far off a camera's axis are not put on a virtual pinhole
 # plane (their normalised coordinates blow up); they still enter the adjustment.
 _MAX_PLANE_ANGLE_DEG = 75.0
+# RANSAC hypotheses per step of a clock-offset search (the score is an inlier count:
+# it needs a good model, not the best one)
+_SEARCH_ITERS = 300
 
 
 class SelfCalError(UserError, ValueError):
@@ -417,7 +420,7 @@ def _pair_rows(
 
 
 def _essential(
-    ba: np.ndarray, bb: np.ndarray, thr: float, seed: int
+    ba: np.ndarray, bb: np.ndarray, thr: float, seed: int, iters: int = 2000
 ) -> tuple[np.ndarray | None, np.ndarray]:
     xa, oka = _plane(ba)
     xb, okb = _plane(bb)
@@ -429,7 +432,7 @@ def _essential(
     xb = bb[idx, :2] / bb[idx, 2:3]
     cv2.setRNGSeed(seed)
     E, mask = cv2.findEssentialMat(
-        xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=thr, maxIters=2000
+        xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=thr, maxIters=iters
     )
     inl = np.zeros(ba.shape[0], dtype=bool)
     if E is None or E.shape != (3, 3):
@@ -463,7 +466,8 @@ def initial_pair(
         _, ba, bb = _pair_rows(a, b, rows, d, 0.0, params.max_gap)
         if ba.shape[0] < params.min_common:
             continue
-        _, inl = _essential(ba, bb, params.coarse_px / f, params.seed)
+        # a few hundred hypotheses score an offset; the final fit below takes more
+        _, inl = _essential(ba, bb, params.coarse_px / f, params.seed, _SEARCH_ITERS)
         scores[i] = int(inl.sum())
     if scores.max(initial=0) < params.min_common:
         best_rows = 0
@@ -640,7 +644,9 @@ def _angles_to(cam_R: np.ndarray, cam_C: np.ndarray, b: np.ndarray, X: np.ndarra
     return np.arccos(np.clip(np.sum(d * b, axis=1), -1.0, 1.0))
 
 
-def _pnp(b: np.ndarray, X: np.ndarray, thr: float, seed: int) -> tuple[Pose | None, np.ndarray]:
+def _pnp(
+    b: np.ndarray, X: np.ndarray, thr: float, seed: int, iters: int = 300
+) -> tuple[Pose | None, np.ndarray]:
     x, ok = _plane(b)
     idx = np.flatnonzero(ok & np.all(np.isfinite(X), axis=1))
     inl = np.zeros(b.shape[0], dtype=bool)
@@ -652,7 +658,7 @@ def _pnp(b: np.ndarray, X: np.ndarray, thr: float, seed: int) -> tuple[Pose | No
         (b[idx, :2] / b[idx, 2:3]).astype(np.float64),
         np.eye(3),
         None,
-        iterationsCount=300,
+        iterationsCount=iters,
         reprojectionError=thr,
         confidence=0.999,
         flags=cv2.SOLVEPNP_EPNP,
@@ -692,7 +698,7 @@ def register_camera(
         most = max(most, r.size)
         if r.size < params.min_common:
             continue
-        _, inl = _pnp(ct.bearing[r], X, params.coarse_px / f, params.seed)
+        _, inl = _pnp(ct.bearing[r], X, params.coarse_px / f, params.seed, _SEARCH_ITERS // 2)
         scores[i] = int(inl.sum())
     if most < params.min_common:
         raise SelfCalError(

@@ -79,11 +79,20 @@ def test_track_option_picks_another_track(tracks_csv, fast_config):
     "args, message",
     [
         (["missing.csv", "--connection", "udpout:127.0.0.1:9"], "missing.csv: cannot read"),
-        (["{csv}", "--connection", "udpout:127.0.0.1"], "link.connection"),
+        (["{csv}", "--connection", "udpout:127.0.0.1"], "--connection: 'udpout:127.0.0.1'"),
+        (["{csv}", "--connection", "bogus:xx"], "--connection: 'bogus:xx': unknown scheme"),
+        (["{csv}", "--connection", "/dev/nonexistent-tty,57600"], "--connection: cannot open"),
         (["{csv}", "--connection", "udpout:127.0.0.1:9", "--speed", "0"], "--speed"),
         (["{csv}", "--connection", "udpout:127.0.0.1:9", "--track", "3"], "track 3 has no rows"),
     ],
-    ids=["missing-file", "bad-connection", "bad-speed", "absent-track"],
+    ids=[
+        "missing-file",
+        "bad-connection",
+        "bad-scheme",
+        "absent-serial",
+        "bad-speed",
+        "absent-track",
+    ],
 )
 def test_bad_input_exits_2_with_one_line(tracks_csv, fast_config, capsys, args, message):
     args = [a.replace("{csv}", str(tracks_csv)) for a in args]
@@ -119,3 +128,17 @@ def test_an_unknown_name_in_the_uplinks_own_section_is_still_an_error(tracks_csv
     args = ["uplink", str(tracks_csv), "--connection", "udpout:127.0.0.1:9", "--config", str(path)]
     assert main(args) == 2
     assert "unknown parameter calib_dir" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_a_refused_tcp_connection_fails_at_once_with_one_line(tracks_csv, fast_config, capsys):
+    """The node retries a link that will not open; the bench command reports it and stops."""
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    args = ["uplink", str(tracks_csv), "--connection", f"tcp:127.0.0.1:{port}"]
+    assert main([*args, "--config", str(fast_config)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert not any("WARNING" in line for line in err)
+    assert err[-1].startswith(f"uav-camera-array: --connection: cannot open tcp:127.0.0.1:{port}")

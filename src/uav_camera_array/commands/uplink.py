@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import sys
 import time
 from collections import Counter
@@ -25,6 +26,8 @@ import numpy as np
 from .. import config, csvio
 from ..errors import UserError
 from ..mavlink import NODE_NAME, Uplink, UplinkParams
+from ..mavlink import link as link_module
+from ..mavlink.link import LinkError, parse_connection
 from ..pipeline import default_config_paths
 from ..progress import Progress
 from ..types import TrackEstimate
@@ -101,6 +104,13 @@ def _node_parameters(paths: list[Path]) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     if not args.speed > 0 or not np.isfinite(args.speed):
         raise UplinkCommandError(f"--speed: must be a positive number, got {args.speed}")
+    try:
+        parse_connection(args.connection)
+    except LinkError as exc:
+        # The string came from the command line, not from a config file: say so.
+        raise UplinkCommandError(
+            "--connection: " + str(exc).removeprefix("link.connection: ")
+        ) from exc
     paths = args.config
     if paths is None:
         paths = default_config_paths()
@@ -116,7 +126,18 @@ def run(args: argparse.Namespace) -> int:
         track = args.track
 
     uplink = Uplink(settings)
-    uplink.start()
+    # The ROS node retries a connection that will not open; a bench replay fails at
+    # once instead, the link's own warning folded into the one-line error.
+    link_log = logging.getLogger(link_module.__name__)
+    level = link_log.level
+    link_log.setLevel(logging.ERROR)
+    try:
+        uplink.start()
+    finally:
+        link_log.setLevel(level)
+    if not uplink.link.is_open:
+        uplink.close()
+        raise UplinkCommandError(f"--connection: {uplink.link.last_error or 'cannot open'}")
     try:
         if args.wait > 0:
             deadline = time.monotonic() + args.wait

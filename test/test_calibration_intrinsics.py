@@ -54,12 +54,13 @@ def render(cam: Camera, bearings: np.ndarray, board: BoardSpec = BOARD) -> np.nd
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def board_views(cam: Camera, n: int, seed: int = 0, spread: float = 0.12, dist=(0.35, 0.6)):
+def board_views(
+    cam: Camera, n: int, seed: int = 0, spread: float = 0.12, dist=(0.35, 0.6), board=BOARD
+):
     """``n`` poses that show the whole board tilted, spread over the image."""
     rng = np.random.default_rng(seed)
-    bw, bh = (BOARD.cols - 1) * BOARD.square, (BOARD.rows - 1) * BOARD.square
-    centre = np.array([bw / 2, bh / 2, 0.0])
-    corners = BOARD.object_points()
+    corners = board.object_points()
+    centre = np.r_[corners[:, :2].mean(axis=0), 0.0]
     poses = []
     while len(poses) < n:
         r = rng.uniform(*dist)
@@ -137,6 +138,43 @@ def test_equidistant_fisheye_recovers_the_lens():
     got = Camera("f", res.intrinsics, FISHEYE.pose).project(ray)
     assert np.linalg.norm(got - FISHEYE.project(ray)) < 1.0
     assert res.rms_px < 0.25
+
+
+def render_charuco(cam: Camera, bearings: np.ndarray, board: BoardSpec) -> np.ndarray:
+    """A ChArUco board (OpenCV's own drawing as the texture, 2000 px across) ray-cast
+    through ``cam``."""
+    aruco = cv2.aruco
+    cb = aruco.CharucoBoard((board.cols, board.rows), board.square, board.marker,
+                            aruco.getPredefinedDictionary(getattr(aruco, board.dictionary)))  # fmt: skip
+    ppm = 2000 / (board.cols * board.square)
+    tex = cb.generateImage((2000, int(round(board.rows * board.square * ppm))), marginSize=0)
+    w, h = cam.intrinsics.width, cam.intrinsics.height
+    d = bearings @ cam.pose.rotation.T
+    C = cam.pose.position
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = -C[2] / d[:, 2]
+    X = np.where(lam > 0, C[0] + lam * d[:, 0], -1.0)
+    Y = np.where(lam > 0, C[1] + lam * d[:, 1], -1.0)
+    mx = (X * ppm - 0.5).astype(np.float32).reshape(h * SS, w * SS)
+    my = (Y * ppm - 0.5).astype(np.float32).reshape(h * SS, w * SS)
+    img = cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=235)
+    return img.reshape(h, SS, w, SS).mean(axis=(1, 3)).astype(np.uint8)
+
+
+@pytest.mark.skipif(not hasattr(cv2, "aruco"), reason="cv2.aruco not available")
+def test_charuco_board_calibrates_the_same_lens():
+    board = BoardSpec("charuco", cols=7, rows=5, square=0.04, marker=0.03)
+    grid = _bearing_grid(PINHOLE)
+    frames = [
+        (f"c{k}.png", render_charuco(PINHOLE.with_pose(p), grid, board))
+        for k, p in enumerate(board_views(PINHOLE, 10, seed=11, board=board))
+    ]
+    views, size, _ = collect_views(frames, board, IntrinsicsParams())
+    assert len(views) >= 8
+    res = calibrate(views, size, "plumb_bob")
+    assert res.intrinsics.fx == pytest.approx(520.0, rel=5e-3)
+    assert res.intrinsics.cx == pytest.approx(322.0, abs=2.0)
+    assert res.rms_px < 0.3
 
 
 def test_blurred_frames_and_repeated_views_are_rejected(pinhole_views):

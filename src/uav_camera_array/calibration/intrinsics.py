@@ -71,12 +71,13 @@ class BoardSpec:
             )
 
     def object_points(self) -> np.ndarray:
-        """(N, 3) board-frame corner positions (z = 0), in detection order / id order."""
+        """(N, 3) board-frame corner positions (z = 0): a chessboard's in detection order;
+        a ChArUco board's in id order, origin at the outer corner of its first square."""
         if self.kind == "chessboard":
-            nx, ny = self.cols, self.rows
+            nx, ny, first = self.cols, self.rows, 0
         else:
-            nx, ny = self.cols - 1, self.rows - 1
-        gx, gy = np.meshgrid(np.arange(nx), np.arange(ny))
+            nx, ny, first = self.cols - 1, self.rows - 1, 1
+        gx, gy = np.meshgrid(np.arange(nx) + first, np.arange(ny) + first)
         return np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)] * self.square
 
 
@@ -202,12 +203,13 @@ def detect_board(img: np.ndarray, board: BoardSpec) -> tuple[np.ndarray, np.ndar
         # OpenCV may start from either end of the board; orient corner 0 top-left-ish
         # consistently is not needed: each view has its own pose.
         return uv, obj
-    detector = _charuco_detector(board)
+    detector, cb = _charuco_detector(board)
     corners, ids, _, _ = detector.detectBoard(img)
     if ids is None or len(ids) < 6:
         return None
-    ids = ids.ravel()
-    return corners.reshape(-1, 2).astype(np.float64), board.object_points()[ids]
+    # OpenCV's own corner positions (board origin at the outer corner of square 0)
+    obj = np.asarray(cb.getChessboardCorners(), dtype=np.float64).reshape(-1, 3)
+    return corners.reshape(-1, 2).astype(np.float64), obj[ids.ravel()]
 
 
 def _charuco_detector(board: BoardSpec):
@@ -219,7 +221,7 @@ def _charuco_detector(board: BoardSpec):
     except AttributeError:
         raise IntrinsicsError(f"board: unknown ArUco dictionary {board.dictionary!r}") from None
     cb = aruco.CharucoBoard((board.cols, board.rows), board.square, board.marker, dictionary)
-    return aruco.CharucoDetector(cb)
+    return aruco.CharucoDetector(cb), cb
 
 
 def collect_views(

@@ -356,3 +356,13 @@ def test_published_predictions_are_moved_to_the_frame_set_stamp_along_their_velo
     stage.set_predictions(1.0, np.array([[0.0, 0.0, 25.0]]), np.array([[10.0, 0.0, 0.0]]))
     np.testing.assert_allclose(stage.predictions(1.1), [[1.0, 0.0, 25.0]])
     assert stage.predictions(1.0 + stage.params.prediction_max_age + 0.01) is None
+
+
+def test_the_image_plane_metric_finds_the_same_groups(cluttered):
+    cams, sim = cluttered
+    sphere = Associator(cams, AssociationParams())
+    image = Associator(cams, AssociationParams(epipolar_metric="image"))
+    for fs, _ in _triggered_sets(sim)[:10]:
+        a, b = sphere.associate(fs), image.associate(fs)
+        assert a.n_groups == b.n_groups
+        np.testing.assert_array_equal(np.sort(a.uv, axis=0), np.sort(b.uv, axis=0))

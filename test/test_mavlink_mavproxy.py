@@ -25,6 +25,16 @@ from uav_camera_array.mavlink.signing import parse_key
 from uav_camera_array.types import TrackEstimate
 
 pytest.importorskip("MAVProxy")
+# An installed MAVProxy can still fail to start (e.g. its 'future' dependency missing
+# from a venv); the router would then die silently and every test time out.
+_start = subprocess.run(
+    [sys.executable, "-c", "import MAVProxy.mavproxy"], capture_output=True, text=True
+)
+if _start.returncode != 0:
+    pytest.skip(
+        "MAVProxy cannot start: " + (_start.stderr.strip().splitlines() or ["?"])[-1],
+        allow_module_level=True,
+    )
 
 F32 = dict(rtol=2e-7, atol=1e-9)
 

@@ -259,7 +259,6 @@ class Tracker:
         if i.size == 0:
             return tracks
         drop = {id(conf[b] if conf[a].hits >= conf[b].hits else conf[a]) for a, b in zip(i, j)}
-        self.deleted += len(drop)
         return [t for t in tracks if id(t) not in drop]
 
     def _predict(self, tracks: list[Track], stamp: float) -> tuple[np.ndarray, np.ndarray]:

@@ -233,3 +233,25 @@ def test_tracks_link_a_moving_spot_through_clutter_and_drop_the_clutter():
     tr = link_tracks("cam0", cam.intrinsics, frames, 0.0, SelfCalParams())
     assert tr.n_tracks == 1 and len(tr) == 60
     assert np.allclose(tr.uv[:, 0], 300.0 + 200.0 * tr.t)
+
+
+def test_two_uavs_with_ghost_pairings_calibrate_the_array():
+    cams = small_rig()
+    rng = np.random.default_rng(0)
+    a = CircleTrajectory((0.0, 0.0, 35.0), 25.0, 0.45, bob=8.0, bob_omega=0.7)
+    b = CircleTrajectory((5.0, 5.0, 45.0), 18.0, -0.5, phase=1.0, bob=5.0, bob_omega=0.5)
+    fps = {"cam0": 30.0, "cam1": 25.0, "cam2": 40.0, "sky": 50.0}
+    timing = [CameraTiming(rate_hz=fps[c.name], offset=0.01 * k) for k, c in enumerate(cams)]
+    det = DetectorModel(sigma_px=SIGMA_PX, p_miss=0.05, false_per_frame=0.3)
+    sim = simulate_detections(cams, [a, b], 12.0, det, timing, seed=0)
+    frames = []
+    for fr in sim.frames:
+        off, rate = CLOCKS[fr.camera]
+        uv = fr.uv.copy()
+        bad = rng.random(len(uv)) < 0.1
+        uv[bad] = rng.uniform([0, 0], [1000, 900], (int(bad.sum()), 2))
+        frames.append(DetectionFrame(fr.camera, (fr.stamp - off) / (1 + rate), Detections(uv, fr.detections.area, fr.detections.intensity)))  # fmt: skip
+    res = self_calibrate(frames, intr(cams), survey(cams))
+    assert not res.excluded and res.stats["n_segments"] >= 2
+    for c in cams:
+        assert np.linalg.norm(res.cameras[c.name].center - c.center) < 1e-3 * SPREAD_M, c.name

@@ -68,6 +68,9 @@ _MAX_PLANE_ANGLE_DEG = 75.0
 # RANSAC hypotheses per step of a clock-offset search (the score is an inlier count:
 # it needs a good model, not the best one)
 _SEARCH_ITERS = 300
+# OpenCV's USAC (graph-cut local optimisation, PROSAC order) where the build has it:
+# same inliers as plain RANSAC at a tenth of the time on half-outlier ghost pairs
+_E_METHOD = getattr(cv2, "USAC_FAST", cv2.RANSAC)
 
 
 class SelfCalError(UserError, ValueError):
@@ -432,7 +435,7 @@ def _essential(
     xb = bb[idx, :2] / bb[idx, 2:3]
     cv2.setRNGSeed(seed)
     E, mask = cv2.findEssentialMat(
-        xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=thr, maxIters=iters
+        xa, xb, np.eye(3), method=_E_METHOD, prob=0.999, threshold=thr, maxIters=iters
     )
     inl = np.zeros(ba.shape[0], dtype=bool)
     if E is None or E.shape != (3, 3):

@@ -213,3 +213,21 @@ def test_writer_names_unknown_types_type_clashes_and_bad_qos(tmp_path):
             bag.write("/uav/tracks", image(1.0), 1.0)
         with pytest.raises(BagError, match="QoS profile 'fast'"):
             bag.add_topic("/y", "sensor_msgs/msg/Image", qos="fast")
+
+
+def test_recorded_qos_is_the_live_graphs_for_every_contract_topic():
+    """A bag records what a live publisher offers (ros/qos.py): detections are a camera
+    stream (sensor data) like images and camera infos; /uav/* and diagnostics reliable."""
+    from uav_camera_array.bagio import default_qos
+
+    pc2 = "sensor_msgs/msg/PointCloud2"
+    assert default_qos("/cam0/detections", pc2) == "sensor_data"
+    assert default_qos("/cam0/camera_info", "sensor_msgs/msg/CameraInfo") == "sensor_data"
+    assert default_qos("/cam0/image_raw", "sensor_msgs/msg/Image") == "sensor_data"
+    assert default_qos("/cam0/image_raw/compressed", "sensor_msgs/msg/CompressedImage") == (
+        "sensor_data"
+    )
+    for topic in ("/uav/observations", "/uav/tracks", "/ground_truth/tracks"):
+        assert default_qos(topic, pc2) == "reliable"
+    assert default_qos("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray") == "reliable"
+    assert default_qos("/tf_static", "tf2_msgs/msg/TFMessage") == "static"

@@ -322,10 +322,19 @@ def _qos(kind: str) -> Any:
 
 
 def default_qos(topic: str, msgtype: str) -> str:
-    """CONTRACTS.md: camera streams best effort, ``/tf_static`` latched, everything else reliable."""
-    if topic == "/tf_static":
+    """CONTRACTS.md: camera streams best effort, ``/tf_static`` latched, everything else reliable.
+
+    The topic rules are the live graph's (:func:`uav_camera_array.ros.qos.topic_qos`),
+    so a bag written here records the QoS ``ros2 bag record`` would see, e.g.
+    ``/<camera>/detections`` as sensor data; images and camera infos on any other
+    topic are sensor data too.
+    """
+    from .ros.qos import topic_qos
+
+    kind = topic_qos(topic)
+    if kind == "latched":
         return "static"
-    if msgtype in (
+    if kind == "sensor" or msgtype in (
         "sensor_msgs/msg/Image",
         "sensor_msgs/msg/CompressedImage",
         "sensor_msgs/msg/CameraInfo",

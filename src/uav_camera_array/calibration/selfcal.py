@@ -19,12 +19,16 @@ camera's intrinsics:
    triangulated trajectory, again over a grid of clock offsets, rate from windows.
 4. **Bundle adjustment** over all poses, all trajectory points, every camera's
    clock offset and rate (and optionally focal length and principal point):
-   ``scipy.optimize.least_squares`` (trf, soft-L1 loss, analytic sparse
-   Jacobian, ``x_scale='jac'``). The trajectory is a piecewise-linear curve in
-   time through nodes at the reference camera's exposures, so a sighting at
-   ``tau = t + offset + rate (t - t0)`` lands between two nodes and timing enters
-   the residual. A weak acceleration prior keeps nodes seen by one camera only
-   well-posed.
+   Levenberg-Marquardt with IRLS Huber weights on an analytic sparse Jacobian,
+   the normal equations solved by banded Cholesky of the trajectory block and a
+   dense Schur complement for the cameras (``solver: trf`` runs
+   ``scipy.optimize.least_squares`` instead: trf, soft-L1, lsmr, ``x_scale='jac'``).
+   The trajectory is a piecewise-linear curve in time through nodes on a uniform
+   ``node_rate`` grid, so a sighting at ``tau = t + offset + rate (t - t0)`` lands
+   between two nodes and timing enters the residual (nodes at every exposure
+   would overfit the pixel noise and bias the clocks). A weak acceleration prior
+   keeps nodes seen by few cameras well-posed; surveyed camera positions and, when
+   refined, the given intrinsics enter as priors.
 5. **Scale and frame**: one measured baseline (origin at the first camera, z up
    the normal of the cameras' ground plane on the flight's side, x towards the
    second camera), or surveyed positions of >= 3 cameras (similarity fit, which
@@ -915,6 +919,12 @@ class _Adjustment:
         J_rot = np.stack([a1 * d2 - a2 * d1, a2 * d0 - a0 * d2, a0 * d1 - a1 * d0], axis=2)
         J_tau = np.einsum("nij,nj->ni", J_pt, V)
         rows_r, cols_r, vals_r = [], [], []
+
+        def put(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> None:
+            rows_r.append(np.ravel(rows))
+            cols_r.append(np.ravel(cols))
+            vals_r.append(np.ravel(vals))
+
         r2 = np.arange(2 * m).reshape(m, 2)
         if self.n_pose:
             fr = self.pose_free[cam]
@@ -922,14 +932,14 @@ class _Adjustment:
             J6 = np.concatenate([J_rot, -J_pt], axis=2)[fr]
             rr = np.repeat(r2[fr][:, :, None], 6, axis=2)
             cc = np.broadcast_to((base[fr][:, None] + np.arange(6))[:, None, :], rr.shape)
-            rows_r.append(rr.ravel()), cols_r.append(cc.ravel()), vals_r.append(J6.ravel())
+            put(rr, cc, J6)
         if self.n_time:
             fr = self.st.free[cam]
             base_t = self.off_time + 2 * self.free_idx[cam]
             Jt = np.stack([J_tau, J_tau * t[:, None]], axis=2)[fr]
             rr = np.repeat(r2[fr][:, :, None], 2, axis=2)
             cc = np.broadcast_to((base_t[fr][:, None] + np.arange(2))[:, None, :], rr.shape)
-            rows_r.append(rr.ravel()), cols_r.append(cc.ravel()), vals_r.append(Jt.ravel())
+            put(rr, cc, Jt)
         if self.n_intr:
             K = np.array([k.K for k in intr])
             cxy = K[cam][:, :2, 2]
@@ -942,7 +952,7 @@ class _Adjustment:
             cc = np.broadcast_to(
                 (self.off_intr + 3 * cam[:, None] + np.arange(3))[:, None, :], rr.shape
             )
-            rows_r.append(rr.ravel()), cols_r.append(cc.ravel()), vals_r.append(Ji.ravel())
+            put(rr, cc, Ji)
         for kk, wk in ((k0, 1.0 - w), (k0 + 1, w)):
             Jn = J_pt * wk[:, None, None]
             # the interval's velocity moves with the nodes too: d tau-term is in w only
@@ -950,7 +960,7 @@ class _Adjustment:
             cc = np.broadcast_to(
                 (self.off_pts + 3 * kk[:, None] + np.arange(3))[:, None, :], rr.shape
             )
-            rows_r.append(rr.ravel()), cols_r.append(cc.ravel()), vals_r.append(Jn.ravel())
+            put(rr, cc, Jn)
         # acceleration prior
         pk = self.prior_k
         nprior = pk.size
@@ -963,8 +973,7 @@ class _Adjustment:
         pr = row0 + np.arange(3 * nprior).reshape(nprior, 3)
         for j, dk in enumerate((-1, 0, 1)):
             cc = self.off_pts + 3 * (pk + dk)[:, None] + np.arange(3)
-            rows_r.append(pr.ravel()), cols_r.append(cc.ravel())
-            vals_r.append(np.repeat(self.prior_c[:, j], 3))
+            put(pr, cc, np.repeat(self.prior_c[:, j], 3))
         extra = []
         nrow = row0 + 3 * nprior
         if self.scale_pair is not None:
@@ -976,18 +985,22 @@ class _Adjustment:
             g = diff / (dist * sigma)
             for ci, sign in ((ia, -1.0), (ib, 1.0)):
                 if self.pose_free[ci]:
-                    rows_r.append(np.full(3, nrow))
-                    cols_r.append(self.off_pose + 6 * self.pose_idx[ci] + 3 + np.arange(3))
-                    vals_r.append(sign * g)
+                    put(
+                        np.full(3, nrow),
+                        self.off_pose + 6 * self.pose_idx[ci] + 3 + np.arange(3),
+                        sign * g,
+                    )
             nrow += 1
         # surveyed camera positions
         sig = self.params.survey_sigma
         for i, name in enumerate(self.st.names):
             if name in self.st.anchors and self.pose_free[i]:
                 extra.extend((C[i] - np.asarray(self.st.anchors[name], float)) / sig)
-                rows_r.append(nrow + np.arange(3))
-                cols_r.append(self.off_pose + 6 * self.pose_idx[i] + 3 + np.arange(3))
-                vals_r.append(np.full(3, 1.0 / sig))
+                put(
+                    nrow + np.arange(3),
+                    self.off_pose + 6 * self.pose_idx[i] + 3 + np.arange(3),
+                    np.full(3, 1.0 / sig),
+                )
                 nrow += 3
         # refined intrinsics stay near the given ones (a flight constrains them weakly)
         if self.n_intr:
@@ -1003,9 +1016,11 @@ class _Adjustment:
                         (cur.cy - g0.cy) / w_px,
                     ]
                 )
-                rows_r.append(nrow + np.arange(3))
-                cols_r.append(self.off_intr + 3 * i + np.arange(3))
-                vals_r.append(np.array([1.0 / sf, 1.0 / w_px, 1.0 / w_px]))
+                put(
+                    nrow + np.arange(3),
+                    self.off_intr + 3 * i + np.arange(3),
+                    np.array([1.0 / sf, 1.0 / w_px, 1.0 / w_px]),
+                )
                 nrow += 3
         r = np.concatenate([res.ravel(), acc.ravel(), np.array(extra)])
         J = scipy.sparse.csr_matrix(

@@ -258,6 +258,29 @@ def test_detector_drops_an_image_of_the_wrong_size(rig):
     assert status["values"]["dropped.size"] == 1 and status["level"] == 1
 
 
+def test_detector_counts_a_frame_its_detector_refuses_and_carries_on(rig):
+    from uav_camera_array.detection.frames import DetectionError
+
+    det = detector_logic(rig)
+
+    class Refusing:
+        def detect(self, image, predicted_uv=None):
+            raise DetectionError("cam0: frame 1: refused")
+
+        def reset(self):
+            pass
+
+    good = det.detectors["cam0"]
+    det.detectors["cam0"] = Refusing()
+    img = M.image_to_msg(np.zeros((H, W), np.uint8), T0, "cam0_optical", TYPES)
+    assert det.on_image("cam0", img) == []
+    assert det.statuses()[0]["values"]["dropped.frame"] == 1
+    det.detectors["cam0"] = good
+    img = M.image_to_msg(np.zeros((H, W), np.uint8), T0 + 0.05, "cam0_optical", TYPES)
+    [(topic, _)] = det.on_image("cam0", img)
+    assert topic == "/cam0/detections"
+
+
 def tracks_msg(stamp: float, position, velocity) -> object:
     est = TrackEstimate(stamp, 7, position, velocity, np.eye(6) * 0.01)
     return M.tracks_to_msg(TrackSet(stamp, (est,)), TYPES)

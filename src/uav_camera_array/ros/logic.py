@@ -414,7 +414,13 @@ class DetectorLogic:
             predicted = self.predictions(camera, stamp)
             if predicted is not None:
                 self.roi_frames += 1
-            detections = self.detectors[camera].detect(image, predicted)
+            try:
+                detections = self.detectors[camera].detect(image, predicted)
+            except UserError:
+                # An unusable frame (truncated, wrong channel count, ...) costs this
+                # camera one frame, counted on /diagnostics; it never stops the node.
+                health.drop("frame")
+                return []
             self.detections[camera] += len(detections)
             frame = DetectionFrame(camera, stamp, detections)
             out = m.detections_to_msg(frame, optical_frame(camera), self.types)

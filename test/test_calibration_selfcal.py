@@ -255,3 +255,10 @@ def test_two_uavs_with_ghost_pairings_calibrate_the_array():
     assert not res.excluded and res.stats["n_segments"] >= 2
     for c in cams:
         assert np.linalg.norm(res.cameras[c.name].center - c.center) < 1e-3 * SPREAD_M, c.name
+
+
+def test_a_survey_of_fewer_than_three_flying_cameras_is_refused_up_front():
+    cams = small_rig()
+    frames = fly(cams, duration=3.0)
+    with pytest.raises(SelfCalError, match="--survey: 2 of the surveyed cameras"):
+        self_calibrate(frames, intr(cams), survey(cams[:2]))

@@ -1428,6 +1428,13 @@ def self_calibrate(
     tic = time.perf_counter()
     per, t0 = _group_frames(frames)
     out_excl: dict[str, str] = dict(excluded or {})
+    if isinstance(scale, SurveyScale):
+        seen = [n for n in scale.positions if n in per]
+        if len(seen) < 3:
+            raise SelfCalError(
+                f"--survey: {len(seen)} of the surveyed cameras ({', '.join(scale.positions)}) "
+                "have detections in the flight, need 3"
+            )
     if isinstance(scale, BaselineScale):
         for n in (scale.camera_a, scale.camera_b):
             if n not in per:

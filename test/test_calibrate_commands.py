@@ -209,3 +209,19 @@ def test_intrinsics_refuses_a_folder_without_enough_views(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "0 usable views of the board, need at least 4" in err[0]
+
+
+def test_selfcal_settings_come_from_the_selfcal_section_then_the_options(tmp_path):
+    import argparse
+
+    from uav_camera_array.commands.calibrate_selfcal import build_params
+    from uav_camera_array.config import ConfigError
+
+    cfg = tmp_path / "selfcal.yaml"
+    cfg.write_text("selfcal:\n  ros__parameters:\n    node_rate: 5.0\n    max_offset: 2.0\n")
+    args = argparse.Namespace(config=[cfg], refine_intrinsics=True, max_offset=0.7)
+    p = build_params(args)
+    assert (p.node_rate, p.max_offset, p.refine_intrinsics) == (5.0, 0.7, True)
+    cfg.write_text("selfcal:\n  ros__parameters:\n    node_rate: -1.0\n")
+    with pytest.raises(ConfigError, match="node_rate"):
+        build_params(argparse.Namespace(config=[cfg], refine_intrinsics=False, max_offset=None))

@@ -225,3 +225,24 @@ def test_selfcal_settings_come_from_the_selfcal_section_then_the_options(tmp_pat
     cfg.write_text("selfcal:\n  ros__parameters:\n    node_rate: -1.0\n")
     with pytest.raises(ConfigError, match="node_rate"):
         build_params(argparse.Namespace(config=[cfg], refine_intrinsics=False, max_offset=None))
+
+
+def test_extrinsics_finds_lamps_in_the_first_image_of_each_stream_of_a_bag(tmp_path, capsys):
+    from uav_camera_array import messages as M
+    from uav_camera_array.bagio import BagWriter
+    from uav_camera_array.calibration.io import save_extrinsics
+
+    cams, control = {"left": runway_cameras()["left"]}, runway_points()
+    calib = write_survey(tmp_path, cams, control)
+    cam = cams["left"]
+    save_extrinsics(tmp_path / "rough.yaml", {"left": cam.pose.perturbed([0.002, 0, 0, 0.3, 0, 0])})
+    T = M.rosbags_types()
+    with BagWriter(tmp_path / "bag") as bag:
+        img = render_lamps(cam, control.xyz)
+        for k in range(2):
+            bag.write("/left/image_raw/compressed", M.compressed_image_to_msg(img, 0.1 * k, "left_optical", T), 0.1 * k)  # fmt: skip
+    rc = main(["calibrate", "extrinsics", "--points", str(tmp_path / "points.csv"), "--bag", str(tmp_path / "bag"),
+               "--initial", str(tmp_path / "rough.yaml"), "--calib", str(calib)])  # fmt: skip
+    assert rc == 0
+    _, poses = load_extrinsics(calib / "extrinsics.yaml")
+    assert np.linalg.norm(poses["left"].position - cam.center) < 0.5

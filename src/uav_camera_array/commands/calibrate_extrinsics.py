@@ -67,6 +67,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="calibration image of a camera; control-point lamps found as bright spots "
         "(repeat per camera)",
     )
+    src.add_argument(
+        "--bag",
+        type=Path,
+        metavar="BAG",
+        help="rosbag2 with /<camera>/image_raw[/compressed]: the first image of every "
+        "camera calibrated in --calib is searched for the lamps",
+    )
     parser.add_argument(
         "--initial",
         type=Path,
@@ -97,6 +104,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def calibrated_cameras(calib: Path) -> list[str]:
+    """Names of the camera_info files (``<camera>.yaml`` with a camera_matrix) in ``calib``.
+
+    Raises:
+        ExtrinsicsError: no such folder or no camera_info file in it.
+    """
+    import yaml
+
+    if not calib.is_dir():
+        raise ExtrinsicsError(f"{calib}: no such calibration folder")
+    names = []
+    for p in sorted(calib.glob("*.yaml")):
+        try:
+            doc = yaml.safe_load(p.read_text())
+        except (OSError, yaml.YAMLError):
+            continue
+        if isinstance(doc, dict) and "camera_matrix" in doc:
+            names.append(p.stem)
+    if not names:
+        raise ExtrinsicsError(f"{calib}: no camera_info files (<camera>.yaml)")
+    return names
+
+
 def _parse_images(items: list[str]) -> dict[str, Path]:
     out: dict[str, Path] = {}
     for item in items:
@@ -107,25 +137,63 @@ def _parse_images(items: list[str]) -> dict[str, Path]:
     return out
 
 
-def spots_in_image(path: Path) -> np.ndarray:
-    """Bright spots (raw pixels, (N, 2)) in a calibration image, with the spot detector.
+def read_image(path: Path) -> np.ndarray:
+    """A calibration image as a grey array.
 
     Raises:
         ExtrinsicsError: if the image cannot be read.
-        DetectionError: if the image is unusable for the detector.
     """
-    from ..detection.spot import SpotDetector
-
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ExtrinsicsError(f"{path}: cannot read the image")
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    return img
+
+
+def images_from_bag(bag: Path, names: list[str]) -> dict[str, np.ndarray]:
+    """The first image of each camera's ``/<camera>/image_raw[/compressed]`` stream.
+
+    Raises:
+        BagError: an unusable bag.
+        ExtrinsicsError: no camera has an image stream in the bag.
+    """
+    from ..bagio import BagReader
+    from ..messages import image_from_msg
+
+    owner = {}
+    for n in names:
+        owner[f"/{n}/image_raw"] = n
+        owner[f"/{n}/image_raw/compressed"] = n
+    out: dict[str, np.ndarray] = {}
+    with BagReader(bag, topics=list(owner)) as reader:
+        present = {owner[t] for t in reader.topics if t in owner}
+        if not present:
+            raise ExtrinsicsError(
+                f"{bag}: no /<camera>/image_raw[/compressed] stream of {', '.join(names)}"
+            )
+        for m in reader.messages():
+            cam = owner[m.topic]
+            if cam not in out:
+                out[cam] = image_from_msg(m.msg)
+            if len(out) == len(present):
+                break
+    return out
+
+
+def spots_in_image(img: np.ndarray) -> np.ndarray:
+    """Bright spots (raw pixels, (N, 2)) in a calibration image, with the spot detector.
+
+    Raises:
+        DetectionError: if the image is unusable for the detector.
+    """
+    from ..detection.spot import SpotDetector
+
     return SpotDetector().detect(img).uv
 
 
 def sightings_from_images(
-    images: dict[str, Path],
+    images: dict[str, np.ndarray],
     control: ControlPoints,
     intrinsics: dict[str, Intrinsics],
     initial: dict[str, Pose] | None,
@@ -135,10 +203,10 @@ def sightings_from_images(
 ) -> dict[str, Sightings]:
     """Find and name the control points in each camera's image; failures go to ``failed``."""
     out: dict[str, Sightings] = {}
-    for cam, path in images.items():
+    for cam, img in images.items():
         if cam not in intrinsics:
             continue
-        uv = spots_in_image(path)
+        uv = spots_in_image(img)
         rough = None
         if order is None:
             if not initial or cam not in initial:
@@ -150,7 +218,7 @@ def sightings_from_images(
         try:
             out[cam] = match_spots(uv, control, rough, order, gate_px)
         except ExtrinsicsError as exc:
-            failed[cam] = f"{cam}: {path}: {exc}"
+            failed[cam] = f"{cam}: {exc}"
     return out
 
 
@@ -242,10 +310,19 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     if args.pixels is not None:
         sightings = read_sightings(args.pixels)
         names = list(sightings)
+        intrinsics, failed = load_intrinsics(args.calib, names)
+    elif args.image:
+        paths = _parse_images(args.image)
+        names = list(paths)
+        intrinsics, failed = load_intrinsics(args.calib, names)
+        images = {n: read_image(p) for n, p in paths.items() if n in intrinsics}
     else:
-        images = _parse_images(args.image)
-        names = list(images)
-    intrinsics, failed = load_intrinsics(args.calib, names)
+        names = calibrated_cameras(args.calib)
+        intrinsics, failed = load_intrinsics(args.calib, names)
+        images = images_from_bag(args.bag, list(intrinsics))
+        for n in intrinsics:
+            if n not in images:
+                failed[n] = f"{n}: no image stream in {args.bag}"
     if args.pixels is None:
         sightings = sightings_from_images(
             images, control, intrinsics, initial, order, args.gate_px, failed
@@ -260,6 +337,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
         "points": str(args.points),
         "pixels": str(args.pixels) if args.pixels else None,
         "images": args.image,
+        "bag": str(args.bag) if getattr(args, "bag", None) else None,
         "calib": str(args.calib),
     }
     write_json(

@@ -60,7 +60,8 @@ mavlink_uplink:
       uere: 1.0                     # m per unit DOP: hdop = horizontal accuracy / uere
       leap_seconds: 18              # GPS - UTC, for time_week and time_week_ms
     signing:
-      key_file: ""                  # 64 hex digits or a passphrase (as MAVProxy 'signing setup'); "" = off
+      key_file: ""                  # path of a file holding 64 hex digits or a passphrase (as MAVProxy
+                                    # 'signing setup' hashes it); "" = no signing
       link_id: 0                    # signing link id of this connection
       refuse_unsigned: false        # drop unsigned incoming messages (RADIO_STATUS excepted)
     timesync:

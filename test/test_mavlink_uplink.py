@@ -379,3 +379,15 @@ def test_parameters_that_do_not_fit_together_are_refused():
         config.from_parameters(UplinkParams, {"input_topic": "/uav/pose_cov"}, "test")
     with pytest.raises(config.ConfigError, match="link.connection"):
         config.from_parameters(UplinkParams, {"link": {"connection": "udpout:localhost"}}, "test")
+
+
+def test_an_unreadable_signing_key_file_names_the_parameter(tmp_path):
+    """A passphrase written into key_file itself (instead of a file holding it) is read
+    as a path; the error says which parameter holds it, one line."""
+    from uav_camera_array.mavlink.signing import SigningError
+
+    params = config.from_parameters(
+        UplinkParams, {"signing": {"key_file": str(tmp_path / "my passphrase")}}, "test"
+    )
+    with pytest.raises(SigningError, match=r"^signing\.key_file: .*my passphrase: cannot read"):
+        Uplink(params)

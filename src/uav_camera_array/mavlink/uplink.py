@@ -51,7 +51,7 @@ from ..types import TrackEstimate
 from .frames import TRIU6_DIAGONAL, state_enu_to_ned
 from .geodesy import GeodeticOrigin
 from .link import Link, LinkParams, mavlink2
-from .signing import SigningKey, load_key
+from .signing import SigningError, SigningKey, load_key
 from .timesync import TimeSync, TimesyncParams
 
 log = logging.getLogger(__name__)
@@ -272,7 +272,11 @@ class Uplink:
         self._clock = clock
         self._wall = wall
         if signing_key is None and params.signing.key_file:
-            signing_key = load_key(params.signing.key_file)
+            try:
+                signing_key = load_key(params.signing.key_file)
+            except SigningError as exc:
+                # Name the parameter: a passphrase put in key_file itself reads as a path.
+                raise SigningError(f"signing.key_file: {exc}") from None
         self._key_fingerprint = signing_key.fingerprint if signing_key else ""
         self.link = Link(
             params.link,

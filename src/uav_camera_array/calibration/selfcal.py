@@ -50,7 +50,7 @@ import dataclasses
 import logging
 import math
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -550,45 +550,85 @@ def _window_grid(params: SelfCalParams) -> np.ndarray:
     return np.linspace(-half, half, 61)
 
 
-def _refine_timing_pair(
-    a: CameraTracks, b: CameraTracks, E: np.ndarray, delta: float, params: SelfCalParams
+def _track_offsets(
+    t: np.ndarray,
+    start: float,
+    cost: Callable[[np.ndarray, float], tuple[float, int]],
+    cap: float,
+    params: SelfCalParams,
 ) -> tuple[float, float]:
-    """Best offset per time window against a fixed E, then a line through them."""
-    span = a.t.max() - a.t.min() if len(a) else 0.0
+    """Clock offset as a line in time, ``offset(t) = a + b t``.
+
+    The best offset of each ``rate_window`` s window (the lowest mean capped error,
+    ``cost(rows, offset)``) is searched around the line predicted by the windows
+    already fitted, outward from the window that fits ``start`` best: a 0.1 % rate
+    error drifts only 10 ms per 10 s window but most of a second over a
+    quarter-hour flight, far outside any single window's search. Windows whose best
+    error is not well below ``cap`` (no fit) are left out of the line.
+    """
+    if t.size == 0:
+        return start, 0.0
+    span = float(t.max() - t.min())
     n_win = max(1, int(span // params.rate_window))
-    edges = np.linspace(a.t.min(), a.t.max() + 1e-9, n_win + 1)
-    grid = _window_grid(params)
-    centres, best, weight = [], [], []
-    cur = delta
+    edges = np.linspace(t.min(), t.max() + 1e-9, n_win + 1)
+    rows = []
     for w in range(n_win):
-        rows = np.flatnonzero((a.t >= edges[w]) & (a.t < edges[w + 1]))
-        if rows.size > 300:
-            rows = rows[:: rows.size // 300 + 1]
+        r = np.flatnonzero((t >= edges[w]) & (t < edges[w + 1]))
+        rows.append(r[:: r.size // 300 + 1] if r.size > 300 else r)
+    centres_all = 0.5 * (edges[:-1] + edges[1:])
+    seed = [cost(r, start)[0] if r.size else np.inf for r in rows]
+    w0 = int(np.argmin(seed))
+    order = [w0]
+    for k in range(1, n_win):
+        order += [w for w in (w0 + k, w0 - k) if 0 <= w < n_win]
+    grid = _window_grid(params)
+    centres: list[float] = []
+    best: list[float] = []
+    weight: list[float] = []
+    for w in order:
+        if rows[w].size == 0:
+            continue
+        if len(centres) >= 2:
+            a0, b0 = _timing_fit(
+                np.array(centres), np.array(best), np.array(weight), params.estimate_rate
+            )
+            pred = a0 + b0 * centres_all[w]
+        elif centres:
+            pred = best[0]
+        else:
+            pred = start
         costs = np.full(grid.size, np.inf)
         counts = np.zeros(grid.size)
         for i, g in enumerate(grid):
-            r, ba, bb = _pair_rows(a, b, rows, cur + g, 0.0, params.max_gap)
-            if r.size < 10:
-                continue
-            err = _epipolar_angle(E, ba, bb)
-            # per a-row the best b track (ghost pairs of several UAVs)
-            best_err = np.full(rows.size, np.inf)
-            pos = np.searchsorted(rows, r)
-            np.minimum.at(best_err, pos, err)
-            e = best_err[np.isfinite(best_err)]
-            costs[i] = float(np.mean(np.minimum(e, 3 * params.coarse_px / _focal(a))))
-            counts[i] = e.size
-        if np.isfinite(costs).any():
-            i = int(np.argmin(costs))
-            centres.append(0.5 * (edges[w] + edges[w + 1]))
-            best.append(cur + grid[i])
-            weight.append(counts[i])
+            costs[i], counts[i] = cost(rows[w], pred + g)
+        i = int(np.argmin(costs))
+        if costs[i] < 0.5 * cap:
+            centres.append(float(centres_all[w]))
+            best.append(float(pred + grid[i]))
+            weight.append(float(counts[i]))
     if not centres:
-        return delta, 0.0
-    a0, slope = _timing_fit(
-        np.array(centres), np.array(best), np.array(weight), params.estimate_rate
-    )
-    return a0, slope
+        return start, 0.0
+    return _timing_fit(np.array(centres), np.array(best), np.array(weight), params.estimate_rate)
+
+
+def _refine_timing_pair(
+    a: CameraTracks, b: CameraTracks, E: np.ndarray, delta: float, params: SelfCalParams
+) -> tuple[float, float]:
+    """Offset of ``b``'s clock against ``a``'s as a line in time, against a fixed E."""
+    cap = 3 * params.coarse_px / _focal(a)
+
+    def cost(rows: np.ndarray, d: float) -> tuple[float, int]:
+        r, ba, bb = _pair_rows(a, b, rows, d, 0.0, params.max_gap)
+        if r.size < 10:
+            return np.inf, 0
+        err = _epipolar_angle(E, ba, bb)
+        # per a-row the best b track (ghost pairs of several UAVs)
+        best_err = np.full(rows.size, np.inf)
+        np.minimum.at(best_err, np.searchsorted(rows, r), err)
+        e = best_err[np.isfinite(best_err)]
+        return float(np.mean(np.minimum(e, cap))), int(e.size)
+
+    return _track_offsets(a.t, delta, cost, cap, params)
 
 
 # --------------------------------------------------------------- trajectory
@@ -721,41 +761,22 @@ def register_camera(
     r, X = rows_at(rows, off, 0.0)
     pose, inl = _pnp(ct.bearing[r], X, params.coarse_px / f, params.seed)
     assert pose is not None
-    # clock rate: the best offset per window at this pose
-    span = ct.t.max() - ct.t.min()
-    n_win = max(1, int(span // params.rate_window))
-    edges = np.linspace(ct.t.min(), ct.t.max() + 1e-9, n_win + 1)
-    g = _window_grid(params)
-    centres, best, weight = [], [], []
+    # clock rate: the offset per window at this pose, tracked along the flight
     cap = 3 * params.coarse_px / f
-    for w in range(n_win):
-        sel = np.flatnonzero((ct.t >= edges[w]) & (ct.t < edges[w + 1]))
-        if sel.size > 300:
-            sel = sel[:: sel.size // 300 + 1]
-        costs = np.full(g.size, np.inf)
-        counts = np.zeros(g.size)
-        for i, dg in enumerate(g):
-            t = ct.t[sel]
-            q, k0 = nodes.brackets(t + off + dg, params.max_gap)
-            if q.size < 10:
-                continue
-            X, _, _ = nodes.at(k0, (t + off + dg)[q])
-            err = _angles_to(pose.rotation, pose.position, ct.bearing[sel[q]], X)
-            best_err = np.full(sel.size, np.inf)
-            np.minimum.at(best_err, q, err)
-            e = best_err[np.isfinite(best_err)]
-            costs[i] = float(np.mean(np.minimum(e, cap)))
-            counts[i] = e.size
-        if np.isfinite(costs).any():
-            i = int(np.argmin(costs))
-            centres.append(0.5 * (edges[w] + edges[w + 1]))
-            best.append(off + g[i])
-            weight.append(counts[i])
-    rate = 0.0
-    if centres:
-        off, rate = _timing_fit(
-            np.array(centres), np.array(best), np.array(weight), params.estimate_rate
-        )
+
+    def cost(sel: np.ndarray, o: float) -> tuple[float, int]:
+        t = ct.t[sel]
+        q, k0 = nodes.brackets(t + o, params.max_gap)
+        if q.size < 10:
+            return np.inf, 0
+        X, _, _ = nodes.at(k0, (t + o)[q])
+        err = _angles_to(pose.rotation, pose.position, ct.bearing[sel[q]], X)
+        best_err = np.full(sel.size, np.inf)
+        np.minimum.at(best_err, q, err)
+        e = best_err[np.isfinite(best_err)]
+        return float(np.mean(np.minimum(e, cap))), int(e.size)
+
+    off, rate = _track_offsets(ct.t, off, cost, cap, params)
     sel = np.arange(len(ct))
     if sel.size > 4 * params.sample:
         sel = np.sort(rng.choice(sel.size, 4 * params.sample, replace=False))
@@ -1523,6 +1544,12 @@ def self_calibrate(
         clock[n] = (off, rate)
     stage["registration_s"] = time.perf_counter() - tic
     placed = [n for n in names if n in poses]
+    if isinstance(scale, BaselineScale):
+        for n in (scale.camera_a, scale.camera_b):
+            if n not in placed:
+                raise SelfCalError(
+                    f"--baseline: camera {n} could not be placed: {out_excl.get(n, '')}"
+                )
     # metric frame before adjustment, so that the acceleration prior is in m/s^2
     centres = np.array([poses[n].position for n in placed])
     s, Q, T = _frame(scale, placed, centres, nodes.P)

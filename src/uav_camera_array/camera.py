@@ -216,19 +216,22 @@ def _fisheye_theta_d(D: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def _pinhole_distort(
-    c: np.ndarray, x: np.ndarray, y: np.ndarray, jacobian: bool
+    c: np.ndarray, x: np.ndarray, y: np.ndarray, jacobian: bool, rational: bool | None = None
 ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
     """OpenCV's radial (rational) + tangential distortion of normalised (x, y).
 
-    Returns ``xd, yd`` and, if asked, the entries ``(j00, j01 = j10, j11)`` of the
-    symmetric Jacobian d(xd, yd)/d(x, y), as separate arrays (cheaper than an
+    ``c``: the 8 coefficients, scalars or one array each (per-point cameras; then
+    ``rational`` says whether any of k4..k6 is non-zero, and rows without them get
+    a denominator of exactly 1, so the same results). Returns ``xd, yd`` and, if
+    asked, the entries ``(j00, j01 = j10, j11)`` of the symmetric Jacobian d(xd, yd)/d(x, y), as separate arrays (cheaper than an
     (N, 2, 2) stack in the Newton loop).
     """
     k1, k2, p1, p2, k3, k4, k5, k6 = c
     x2, y2, xy = x * x, y * y, x * y
     r2 = x2 + y2
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    rational = bool(k4 or k5 or k6)
+    if rational is None:
+        rational = bool(k4 or k5 or k6)
     if rational:
         den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
         num = radial
@@ -716,3 +719,203 @@ class Camera:
             )
         Rt = self.pose.rotation.T
         return self.intrinsics.K @ np.hstack([Rt, -(Rt @ self.pose.position)[:, None]])
+
+
+class CameraBank:
+    """Several cameras' models stacked so that sightings of all of them go through one call.
+
+    Hot loops (association, triangulation) handle a few dozen sightings spread
+    over up to 16 cameras per frame set; calling each :class:`Camera` in turn
+    costs more in per-call overhead than in arithmetic. Here the pinhole
+    models' parameters are gathered per sighting and the same formulas as
+    :class:`Camera` run once over all of them (the same arithmetic in the same
+    order: bearings are those of the per-camera methods bit for bit, projections
+    to rounding, as the world-to-camera rotation is summed per row); fisheye
+    cameras go through their own :class:`Camera` methods, one call each.
+
+    ``cam`` arguments index the ``cameras`` list the bank was built from.
+    """
+
+    def __init__(self, cameras: Sequence[Camera]) -> None:
+        """Raises CameraError for an empty list."""
+        self.cameras = tuple(cameras)
+        if not self.cameras:
+            raise CameraError("camera bank: empty camera list")
+        intr = [c.intrinsics for c in self.cameras]
+        self.R = np.stack([np.asarray(c.pose.rotation, np.float64) for c in self.cameras])
+        self.C = np.stack([np.asarray(c.pose.position, np.float64) for c in self.cameras])
+        self.fx = np.array([i.fx for i in intr])
+        self.fy = np.array([i.fy for i in intr])
+        self.cx = np.array([i.cx for i in intr])
+        self.cy = np.array([i.cy for i in intr])
+        self.skew = np.array([i.skew for i in intr])
+        self.focal = 0.5 * (self.fx + self.fy)
+        self.fisheye = np.array([i.is_fisheye for i in intr], bool)
+        self.any_fisheye = bool(self.fisheye.any())
+        # (8, n): each coefficient a row, gathered per sighting as contiguous arrays.
+        self.radial8 = np.ascontiguousarray(np.stack([i.radial8 for i in intr]).T)
+        self.distorted = bool(np.any(self.radial8[:, ~self.fisheye]))
+        self.rational = bool(np.any(self.radial8[5:][:, ~self.fisheye]))
+        self.any_skew = bool(np.any(self.skew))
+
+    _cache: dict[tuple[int, ...], CameraBank] = {}
+
+    @classmethod
+    def of(cls, cameras: Sequence[Camera]) -> CameraBank:
+        """The bank of ``cameras``, built once per list of camera objects (the cameras are
+        immutable; the few most recent lists are kept).
+
+        Raises CameraError for an empty list.
+        """
+        key = tuple(id(c) for c in cameras)
+        bank = cls._cache.get(key)
+        # The bank holds its cameras, so their ids cannot be reused while it is cached.
+        if bank is None or any(a is not b for a, b in zip(bank.cameras, cameras)):
+            bank = cls(cameras)
+            if len(cls._cache) >= 16:
+                cls._cache.pop(next(iter(cls._cache)))
+            cls._cache[key] = bank
+        return bank
+
+    def _pinhole_rows(self, cam: np.ndarray) -> np.ndarray:
+        return np.flatnonzero(~self.fisheye[cam]) if self.any_fisheye else slice(None)
+
+    def bearings(self, cam: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """(M, 2) raw pixels seen by cameras ``cam`` (M,) to (M, 3) unit optical-frame rays.
+
+        As :meth:`Camera.bearings` row by row (NaN for pixels that do not undistort).
+        """
+        cam = np.asarray(cam, np.int64)
+        out = np.empty((cam.shape[0], 3))
+        rows = self._pinhole_rows(cam)
+        c = cam[rows]
+        yd = (uv[rows, 1] - self.cy[c]) / self.fy[c]
+        xd = (uv[rows, 0] - self.cx[c] - self.skew[c] * yd) / self.fx[c]
+        if self.distorted:
+            x, y = _undistort_pinhole_rows(self.radial8[:, c], xd, yd, self.rational)
+        else:
+            x, y = xd, yd
+        # geometry.unit of (x, y, 1), written out per component (its norm is >= 1).
+        n = np.sqrt(x * x + y * y + 1.0)
+        b = np.stack([x / n, y / n, 1.0 / n], axis=1)
+        if not self.any_fisheye:
+            return b
+        out[rows] = b
+        for k in np.unique(cam[self.fisheye[cam]]):
+            sel = np.flatnonzero(cam == k)
+            out[sel] = self.cameras[k].bearings(uv[sel])
+        return out
+
+    def rays(self, cam: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """(M, 3) unit world-frame rays of raw pixels ``uv`` seen by cameras ``cam``."""
+        cam = np.asarray(cam, np.int64)
+        b = self.bearings(cam, uv)
+        R = self.R[cam]
+        return b[:, 0, None] * R[:, :, 0] + b[:, 1, None] * R[:, :, 1] + b[:, 2, None] * R[:, :, 2]
+
+    def project_jacobian(self, cam: np.ndarray, points_world: np.ndarray):
+        """Pixels (M, 2) of world points seen by cameras ``cam`` and ``d uv / d X_world`` (M, 2, 3).
+
+        As :meth:`Camera.project_camera_jacobian` of ``R^T (X - C)`` row by row,
+        with the Jacobian turned to the world frame; NaN where undefined.
+        """
+        cam = np.asarray(cam, np.int64)
+        M = cam.shape[0]
+        R = self.R[cam]
+        d = points_world - self.C[cam]
+        d0, d1, d2 = d[:, 0, None], d[:, 1, None], d[:, 2, None]
+        Xc = d0 * R[:, 0] + d1 * R[:, 1] + d2 * R[:, 2]  # (X - C) @ R per row
+        uv = np.empty((M, 2))
+        J = np.empty((M, 2, 3))
+        rows = self._pinhole_rows(cam)
+        c = cam[rows]
+        X, Y, Z = Xc[rows, 0], Xc[rows, 1], Xc[rows, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            valid = Z > 0
+            iz = 1.0 / np.where(valid, Z, 1.0)
+            x, y = X * iz, Y * iz
+            if self.distorted:
+                xd, yd, Jn = _pinhole_distort(self.radial8[:, c], x, y, True, self.rational)
+                j00, j01, j11 = Jn
+                a, b, cc = j00 * iz, j01 * iz, j11 * iz
+            else:
+                xd, yd = x, y
+                a, b, cc = iz, 0.0 * iz, iz
+            fx, fy = self.fx[c], self.fy[c]
+            jc = np.empty((6, x.shape[0]))
+            np.multiply(fx, a, out=jc[0])
+            np.multiply(fx, b, out=jc[1])
+            np.multiply(fx, -(a * x + b * y), out=jc[2])
+            np.multiply(fy, b, out=jc[3])
+            np.multiply(fy, cc, out=jc[4])
+            np.multiply(fy, -(b * x + cc * y), out=jc[5])
+            if self.any_skew:
+                sk = self.skew[c]
+                jc[0] += sk * b
+                jc[1] += sk * cc
+                jc[2] += sk * -(b * x + cc * y)
+        u = fx * xd + self.cx[c]
+        if self.any_skew:
+            u += self.skew[c] * yd
+        v = fy * yd + self.cy[c]
+        Rp = R[rows]
+        # J_world = J_cam @ R^T: row i of J_world is sum_j J_cam[i, j] R[:, j].
+        Jw0 = (
+            jc[0, :, None] * Rp[:, :, 0]
+            + jc[1, :, None] * Rp[:, :, 1]
+            + jc[2, :, None] * Rp[:, :, 2]
+        )
+        Jw1 = (
+            jc[3, :, None] * Rp[:, :, 0]
+            + jc[4, :, None] * Rp[:, :, 1]
+            + jc[5, :, None] * Rp[:, :, 2]
+        )
+        if self.any_fisheye:
+            uv[rows, 0], uv[rows, 1] = u, v
+            J[rows, 0], J[rows, 1] = Jw0, Jw1
+        else:
+            uv[:, 0], uv[:, 1] = u, v
+            J[:, 0], J[:, 1] = Jw0, Jw1
+        if not valid.all():
+            bad = np.arange(M)[rows][~valid]
+            uv[bad] = np.nan
+            J[bad] = np.nan
+        if self.any_fisheye:
+            for k in np.unique(cam[self.fisheye[cam]]):
+                sel = np.flatnonzero(cam == k)
+                uv_k, J_k = self.cameras[k].project_camera_jacobian(Xc[sel])
+                uv[sel] = uv_k
+                J[sel] = (J_k.reshape(-1, 3) @ self.R[k].T).reshape(-1, 2, 3)
+        return uv, J
+
+
+def _undistort_pinhole_rows(
+    c: np.ndarray, xd: np.ndarray, yd: np.ndarray, rational: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Camera._undistort_pinhole` with per-row coefficients ``c`` (8, M)."""
+    x, y = xd.copy(), yd.copy()
+    active = np.flatnonzero(np.isfinite(xd) & np.isfinite(yd))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for _ in range(_NEWTON_MAX_ITER):
+            if active.size == 0:
+                break
+            xa, ya = x[active], y[active]
+            fx_, fy_, J = _pinhole_distort(c[:, active], xa, ya, True, rational)
+            j00, j01, j11 = J
+            ex, ey = fx_ - xd[active], fy_ - yd[active]
+            det = j00 * j11 - j01 * j01
+            sx = (j11 * ex - j01 * ey) / det
+            sy = (j00 * ey - j01 * ex) / det
+            xa -= sx
+            ya -= sy
+            x[active] = xa
+            y[active] = ya
+            moving = np.abs(sx) + np.abs(sy) > 1e-15 * (1 + np.abs(xa) + np.abs(ya))
+            active = active[moving]
+        fx_, fy_, J = _pinhole_distort(c, x, y, True, rational)
+        err = np.hypot(fx_ - xd, fy_ - yd)
+        det = J[0] * J[2] - J[1] * J[1]
+    bad = ~(err <= 1e-10 * (1 + np.hypot(xd, yd))) | ~(det > 0)
+    x[bad] = np.nan
+    y[bad] = np.nan
+    return x, y

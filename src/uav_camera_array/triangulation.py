@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse
 
+from .camera import CameraBank
 from .config import param
 from .errors import UserError
 
@@ -250,8 +251,17 @@ def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """
     L = index.shape[0]
     flat = values.reshape(L, int(np.prod(values.shape[1:], dtype=np.int64)))
+    if n * L <= _DENSE_SEGMENTS:
+        # Small batches (a frame set's few groups): a dense 0/1 matrix product costs
+        # less than building the sparse matrix.
+        onehot = (index == np.arange(n)[:, None]).astype(np.float64)
+        return (onehot @ flat).reshape((n,) + values.shape[1:])
     S = scipy.sparse.csc_matrix((np.ones(L), index, np.arange(L + 1)), shape=(n, L))
     return np.asarray(S @ flat).reshape((n,) + values.shape[1:])
+
+
+# Largest n * L for which _segment_sum uses a dense indicator matrix.
+_DENSE_SEGMENTS = 1 << 16
 
 
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -411,8 +421,11 @@ class _Problem:
         self.n_points = P
         self.n_obs = M
         self.sigma_px = float(sigma_px)
-        self.R = np.stack([c.pose.rotation for c in self.cameras])
-        self.C = np.stack([c.pose.position for c in self.cameras])
+        # One batched camera model for all sightings (camera.CameraBank): the per-camera
+        # calls cost more in overhead than in arithmetic at a few dozen sightings.
+        self.bank = CameraBank.of(self.cameras)
+        self.R = self.bank.R
+        self.C = self.bank.C
         self.centre = self.C[self.camera]
         # Hartley normalisation for the DLT: the cameras' centroid at the origin and
         # their RMS distance from it 1, so that A^T A is well conditioned. (The
@@ -422,16 +435,10 @@ class _Problem:
         spread = np.sqrt(np.mean(np.sum((self.C - self.c_bar) ** 2, axis=1)))
         self.c_scale = float(spread) if spread > 0 else 1.0
         self.centre_n = np.ascontiguousarray(((self.C - self.c_bar) / self.c_scale).T)
-        self.ray = np.empty((M, 3))
+        self.ray = self.bank.rays(self.camera, uv)
         # Sightings in camera order: every subset taken from it in order keeps each
-        # camera's rows contiguous, so the camera models see slices, not gathers.
-        groups = []
-        for c in range(len(self.cameras)):  # over cameras
-            sel = np.flatnonzero(self.camera == c)
-            if sel.size:
-                self.ray[sel] = self.cameras[c].bearings(uv[sel]) @ self.R[c].T
-            groups.append(sel)
-        self.by_camera = np.concatenate(groups) if groups else np.zeros(0, np.int64)
+        # camera's rows together.
+        self.by_camera = np.argsort(self.camera, kind="stable")
         self.views_per_point = np.bincount(self.point, minlength=P)
         # Residuals at the current solution, where ``fresh``.
         self.res = np.full((M, 2), np.nan)
@@ -476,23 +483,9 @@ class _Problem:
     # ------------------------------------------------------------------ projection
 
     def project(self, obs: np.ndarray, X_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals (L, 2) px and d uv / d X (L, 2, 3) of sightings ``obs`` at ``X_obs``.
-
-        ``obs`` must be in camera order (from :meth:`select`).
-        """
-        r = np.empty((obs.size, 2))
-        J = np.empty((obs.size, 2, 3))
-        bounds = np.searchsorted(self.camera[obs], np.arange(len(self.cameras) + 1))
-        for c in range(len(self.cameras)):  # over cameras
-            sel = slice(bounds[c], bounds[c + 1])
-            if bounds[c] == bounds[c + 1]:
-                continue
-            R = self.R[c]
-            uv_c, J_c = self.cameras[c].project_camera_jacobian((X_obs[sel] - self.C[c]) @ R)
-            r[sel] = uv_c - self.uv[obs[sel]]
-            # One GEMM for all rows rather than a batch of 2x3 @ 3x3 products.
-            J[sel] = (J_c.reshape(-1, 3) @ R.T).reshape(-1, 2, 3)
-        return r, J
+        """Residuals (L, 2) px and d uv / d X (L, 2, 3) of sightings ``obs`` at ``X_obs``."""
+        uv, J = self.bank.project_jacobian(self.camera[obs], X_obs)
+        return uv - self.uv[obs], J
 
     # ------------------------------------------------------------------- solving
 

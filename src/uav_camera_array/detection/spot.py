@@ -164,16 +164,20 @@ class Background:
 
     def at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Background level at pixel positions: bilinear between tile centres, linear beyond."""
+        return self.at_points(np.stack([np.asarray(x), np.asarray(y)]))
+
+    def at_points(self, xy: np.ndarray) -> np.ndarray:
+        """:meth:`at` for positions ``xy`` (2, K): x row and y row."""
         lv = self._padded()
         ny, nx = lv.shape
-        fx = np.minimum(np.maximum((np.asarray(x) + 0.5) / self.tile + 0.5, 0.0), nx - 1.0)
-        fy = np.minimum(np.maximum((np.asarray(y) + 0.5) / self.tile + 0.5, 0.0), ny - 1.0)
-        x0 = np.minimum(fx.astype(np.int64), nx - 2)
-        y0 = np.minimum(fy.astype(np.int64), ny - 2)
-        wx = fx - x0
-        wy = fy - y0
-        top = lv[y0, x0] * (1 - wx) + lv[y0, x0 + 1] * wx
-        bottom = lv[y0 + 1, x0] * (1 - wx) + lv[y0 + 1, x0 + 1] * wx
+        # Both axes at once, and the four tile centres around each point in one
+        # gather: the ROI search calls this on a handful of points per frame.
+        f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), [[nx - 1.0], [ny - 1.0]])
+        i0 = np.minimum(f.astype(np.int64), [[nx - 2], [ny - 2]])
+        wx, wy = f - i0
+        q = lv.take((i0[1] * nx + i0[0])[:, None] + [0, 1, nx, nx + 1])  # (K, 4)
+        top = q[:, 0] * (1 - wx) + q[:, 1] * wx
+        bottom = q[:, 2] * (1 - wx) + q[:, 3] * wx
         return top * (1 - wy) + bottom * wy
 
     def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:
@@ -272,28 +276,38 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     return label[inverse]
 
 
-_GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+def _patches(image: np.ndarray, n: int) -> np.ndarray:
+    """All n x n windows of ``image`` as a read-only (h-n+1, w-n+1, n, n) view (no copy).
+
+    Indexing it with K top-left corners gathers K windows in one call, without
+    building a (K, n, n) index array (which costs more than the copy itself).
+    """
+    h, w = image.shape
+    return np.ndarray(
+        (h - n + 1, w - n + 1, n, n), image.dtype, buffer=image, strides=image.strides * 2
+    )
 
 
-def _grid(n: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Flat offsets (n, n) of an n x n window in a frame ``width`` wide, 0..n-1, and the border mask."""
-    key = (n, width)
-    if key not in _GRIDS:
-        ar = np.arange(n)
+_WINDOW_CONSTANTS: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _window_constants(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For an n x n window: coordinates -half..half (n,), moment basis [1, u, u^2] (n, 3), border indices."""
+    if n not in _WINDOW_CONSTANTS:
+        u = np.arange(n, dtype=np.float64) - n // 2
         border = np.ones((n, n), bool)
         border[1:-1, 1:-1] = False
-        _GRIDS[key] = (ar[:, None] * width + ar[None, :], ar, border)
-    return _GRIDS[key]
+        basis = np.ascontiguousarray(np.stack([np.ones(n), u, u * u], axis=1))
+        _WINDOW_CONSTANTS[n] = (u, basis, np.flatnonzero(border))
+    return _WINDOW_CONSTANTS[n]
 
 
-def _windows(
-    image: np.ndarray, px: np.ndarray, py: np.ndarray, half: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(K, n, n) float windows of side n = 2*half+1 around (px, py), shifted inside the image.
+def _windows(image: np.ndarray, pos: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """(K, n, n) windows (the frame's dtype) of side n = 2*half+1 around ``pos`` (2, K), shifted inside the image.
 
-    Returns the windows and each window's column / row coordinates relative to
-    its requested centre, (K, n) each (not -half..half where a window was shifted
-    at the border).
+    Returns the windows and the shift (2, K) of each window's centre from its
+    requested centre (x, y), nonzero only where a window was shifted at the
+    border; None when no window was.
 
     Raises:
         DetectionError: the window is larger than the frame.
@@ -304,37 +318,32 @@ def _windows(
         raise DetectionError(
             f"spot: window {n} px exceeds the {w}x{h} frame (spot.window / spot.roi_radius)"
         )
-    offsets, ar, _ = _grid(n, w)
-    x0 = np.minimum(np.maximum(px - half, 0), w - n)
-    y0 = np.minimum(np.maximum(py - half, 0), h - n)
-    win = image.ravel().take((y0 * w + x0)[:, None, None] + offsets).astype(np.float64)
-    return win, (x0 - px)[:, None] + ar, (y0 - py)[:, None] + ar
+    top_left = np.minimum(np.maximum(pos - half, 0), [[w - n], [h - n]])
+    win = _patches(image, n)[top_left[1], top_left[0]]
+    shift = top_left - (pos - half)
+    return win, (shift if shift.any() else None)
 
 
 def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.ndarray:
     """Mean of each window's border pixels below the tile level + 3.5 sigma: the background under the spot."""
     k, n = win.shape[0], win.shape[1]
-    ring = win.reshape(k, -1).take(_border_index(n), axis=1)
+    ring = win.reshape(k, -1).take(_window_constants(n)[2], axis=1)
     keep = ring < (level + _CLIP * sigma)[:, None]
-    cnt = keep.sum(axis=1)
-    return np.where(cnt > 0, (ring * keep).sum(axis=1) / np.maximum(cnt, 1), level)
-
-
-def _border_index(n: int) -> np.ndarray:
-    """Flat indices of the border pixels of an n x n window."""
-    return np.flatnonzero(_grid(n, 1)[2])
+    # Integer sums in float64 are exact: the same mean as on float windows.
+    cnt = np.add.reduce(keep, axis=1, dtype=np.float64)
+    total = np.add.reduce(ring * keep, axis=1, dtype=np.float64)
+    return np.where(cnt > 0, total / np.maximum(cnt, 1.0), level)
 
 
 def _gaussian_centroid(
     g: np.ndarray,
-    ox: np.ndarray,
-    oy: np.ndarray,
+    shift: np.ndarray | None,
     psf_sigma: float,
     half: int,
     s2_start: np.ndarray | None = None,
     iterations: int = 2,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Iterated Gaussian-weighted centroid of background-subtracted windows ``g``.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Iterated Gaussian-weighted centroid of background-subtracted windows ``g`` (K, n, n).
 
     With weight W of width sw centred at c, the weighted centroid of a Gaussian
     spot of width s at x0 is m = (x0 sw^2 + c s^2) / (s^2 + sw^2); solving for x0
@@ -344,47 +353,54 @@ def _gaussian_centroid(
     a constant background residual has no pull and, with sw = s, the noise
     variance equals the Cramer-Rao bound of a Gaussian spot in white noise
     (8 pi s^4 sigma^2 / F^2 per axis).
-    ``s2_start``: (K,) first guess of s^2 (default 1.5^2).
-    Returns offsets (dx, dy) from the window centre and the spot width s.
+    ``shift`` (2, K): each window's centre minus the peak's position (x, y), or
+    None (all windows centred on their peak); ``s2_start``: (K,) first guess of
+    s^2 (default 1.5^2).
+    Returns offsets (2, K) of the centre from the peak (NaN where the weighted
+    sum is not positive) and the spot widths s (K,).
     """
-    k = g.shape[0]
-    o = np.stack([ox, oy])[:, :, None, :]  # (2, K, 1, n): column and row coordinates
-    basis = np.stack(
-        [np.ones_like(o[:, :, 0]), o[:, :, 0], o[:, :, 0] ** 2], axis=-1
-    )  # (2, K, n, 3)
-    both = np.stack([g, g.transpose(0, 2, 1)])  # for the column and the row profile at once
-    c = np.zeros((2, k, 1, 1))
+    k, n = g.shape[0], g.shape[1]
+    u, basis, _ = _window_constants(n)
+    # Window coordinates u: the weight's centre starts on the peak, -shift, and
+    # is kept within +-half/2 of the peak.
+    lo, hi = -0.5 * half, 0.5 * half
+    if shift is None:
+        c = np.zeros((2, k, 1))
+    else:
+        c = (-shift).astype(np.float64)[:, :, None]
+        lo, hi = lo + c, hi + c
     fixed = psf_sigma > 0
     s_max2 = max(half / 2.5, 0.8) ** 2
     if fixed:
-        sw2 = np.full((1, k, 1, 1), psf_sigma**2)
+        sw2 = np.full((k, 1), psf_sigma**2)
     elif s2_start is not None:
-        sw2 = np.minimum(np.maximum(s2_start, 0.36), s_max2).reshape(1, k, 1, 1)
+        sw2 = np.minimum(np.maximum(s2_start, 0.36), s_max2).reshape(k, 1)
     else:
-        sw2 = np.full((1, k, 1, 1), min(2.25, s_max2))
-    total = np.ones((2, k, 1, 1))
+        sw2 = np.full((k, 1), min(2.25, s_max2))
+    prof = np.empty((2, k, n))
     for _ in range(iterations):
-        w = np.exp(np.square(o - c) * (-0.5 / sw2))  # (2, K, 1, n): column and row weights
-        w2 = w[:, :, 0, :]
+        d = u - c
+        w = np.exp(d * d * (-0.5 / sw2))  # (2, K, n): column and row weights
         # Separable weight: the column profile weighted by the row weights and vice
-        # versa (einsum, not matmul: matmul hands these tiny products to a threaded
-        # BLAS, whose thread wake-ups cost more than the arithmetic).
-        prof = np.einsum("aki,akij->akj", w2[::-1], both) * w2
-        mom = np.einsum("akj,akjt->akt", prof, basis)[:, :, None, :]  # sum, first, second moment
-        total = mom[..., :1]
-        m = mom[..., 1:2] / total
+        # versa. Stacked vector-matrix products: numpy's own small-matrix loop, no
+        # threaded BLAS call per window.
+        np.multiply(np.matmul(w[1][:, None, :], g)[:, 0, :], w[0], out=prof[0])
+        np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[1], out=prof[1])
+        mom = np.matmul(prof, basis)  # (2, K, 3): sum, first, second moment
+        total = mom[:, :, :1]
+        m = mom[:, :, 1:2] / total
         if fixed:
             s2 = sw2
         else:
-            p2 = (mom[..., 2:3] / total - m * m).mean(axis=0, keepdims=True)
+            p2 = mom[:, :, 2:3] / total - m * m
+            p2 = (p2[0] + p2[1]) * 0.5
             p2 = np.minimum(np.maximum(p2, 0.05), 0.9 * sw2)
             s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), 0.16), s_max2)
-        c = np.minimum(np.maximum(c + (1.0 + s2 / sw2) * (m - c), -0.5 * half), 0.5 * half)
+        c = np.minimum(np.maximum(c + (1.0 + s2 / sw2) * (m - c), lo), hi)
         sw2 = s2
-    bad = ~(total[:, :, 0, 0] > 0).all(axis=0)
-    dx, dy = c[0, :, 0, 0], c[1, :, 0, 0]
-    dx[bad] = np.nan
-    return dx, dy, np.sqrt(sw2[0, :, 0, 0])
+    off = c[:, :, 0] if shift is None else c[:, :, 0] + shift
+    off[:, ~((total[0, :, 0] > 0) & (total[1, :, 0] > 0))] = np.nan
+    return off, np.sqrt(sw2[:, 0])
 
 
 def _threshold_centroid(
@@ -535,38 +551,42 @@ class SpotDetector:
     # ------------------------------------------------------------------ ROI
 
     def _detect_roi(self, img: np.ndarray, pred: np.ndarray) -> tuple[Detections, bool]:
-        """Search windows around predicted positions; ``lost`` if one yields nothing."""
+        """Search windows around predicted positions; ``lost`` if one yields nothing.
+
+        A few dozen whole-array calls whatever the number of predictions: with
+        windows this small, each NumPy call costs more than its arithmetic.
+        """
         p = self.params
         bg = self.background
         assert bg is not None
         h, w = img.shape
         # NaN predictions compare False: dropped with those outside the frame.
         inside = ((pred >= -0.5) & (pred < (w - 0.5, h - 0.5))).all(axis=1)
-        c = np.rint(pred[inside]).astype(np.int64)
-        k = c.shape[0]
+        if not inside.all():
+            pred = pred[inside]
+        k = pred.shape[0]
         if k == 0:
             return Detections.empty(), False
-        # One gather per prediction: the search square (half-size r) plus the
-        # centroid window's margin (half), so the centroid window around the peak
-        # is cut from the same block; the frame is read only there.
+        c = np.rint(pred.T).astype(np.int64)  # (2, K): x, y
+        # The search square (half-size r) is kept `half` inside the frame, so the
+        # centroid window around the peak is always inside it and centred.
         half = p.window
         r = max(min(p.roi_radius, (min(h, w) - 1) // 2 - half), 0)
-        m = 2 * half + 1
-        nb = 2 * (r + half) + 1
+        ns = 2 * r + 1
+        nb = ns + 2 * half
         if nb > h or nb > w:
             raise DetectionError(
                 f"{self.frames.name}: ROI window {nb} px exceeds the {w}x{h} frame"
             )
-        x0 = np.minimum(np.maximum(c[:, 0] - r - half, 0), w - nb)
-        y0 = np.minimum(np.maximum(c[:, 1] - r - half, 0), h - nb)
-        block = img.ravel().take((y0 * w + x0)[:, None, None] + _grid(nb, w)[0])  # (K, nb, nb)
-        search = block[:, half : nb - half, half : nb - half].reshape(k, -1)
-        peak_at = search.argmax(axis=1)
-        peak = search[np.arange(k), peak_at]
-        iy, ix = np.divmod(peak_at, 2 * r + 1)  # top-left of the centroid window in the block
-        px = x0 + ix + half
-        py = y0 + iy + half
-        level = bg.at(px, py)
+        corner = np.minimum(np.maximum(c - r, half), [[w - half - ns], [h - half - ns]])
+        search = _patches(img, ns)[corner[1], corner[0]].reshape(k, -1)  # (K, ns^2)
+        at = search.argmax(axis=1)
+        peak = search[np.arange(k), at]
+        iy, ix = np.divmod(at, ns)
+        corner[0] += ix
+        corner[1] += iy
+        pos = corner  # (2, K): the peaks
+        level = bg.at_points(pos)
         thr = (
             np.full(k, float(p.threshold))
             if p.threshold > 0
@@ -574,100 +594,96 @@ class SpotDetector:
         )
         if not (peak > thr).all():
             return Detections.empty(), True
-        area = np.count_nonzero(search > thr[:, None], axis=1).astype(np.float64)
-        keep = np.ones(k, bool)
+        area = np.add.reduce(search > thr[:, None], axis=1, dtype=np.float64)
         if k > 1:
-            # Two predictions on one target: keep one.
-            key = py * w + px
-            order = np.argsort(key, kind="stable")
-            keep[order[1:]] = key[order[1:]] != key[order[:-1]]
-        win = (
-            block.reshape(k, -1)
-            .take(
-                (iy * nb + ix)[:, None, None]
-                + _grid(m, nb)[0]
-                + np.arange(k)[:, None, None] * (nb * nb)
-            )
-            .astype(np.float64)
-        )
-        ar = np.arange(m) - half
-        off = np.broadcast_to(ar, (k, m))
-        if not keep.all():
-            win, px, py, area, off, level = (
-                win[keep],
-                px[keep],
-                py[keep],
-                area[keep],
-                off[keep],
-                level[keep],
-            )
-        found = self._refine_windows(win, off, off, px, py, area, bg, level)
-        return found, len(found) < len(px)
+            key = pos[1] * w + pos[0]
+            srt = np.sort(key)
+            if (srt[1:] == srt[:-1]).any():
+                # Two predictions on one target: keep the first.
+                order = np.argsort(key, kind="stable")
+                keep = np.ones(k, bool)
+                keep[order[1:]] = key[order[1:]] != key[order[:-1]]
+                pos, area, level = pos[:, keep], area[keep], level[keep]
+                k = pos.shape[1]
+        win = _patches(img, 2 * half + 1)[pos[1] - half, pos[0] - half]
+        found = self._refine_windows(win, None, pos, area, bg, level)
+        return found, len(found) < k
 
     # ------------------------------------------------------------------ sub-pixel
 
     def _refine(
         self, img: np.ndarray, px: np.ndarray, py: np.ndarray, area: np.ndarray, bg: Background
     ) -> Detections:
-        win, ox, oy = _windows(img, px, py, self.params.window)
-        return self._refine_windows(win, ox, oy, px, py, area, bg)
+        pos = np.stack([px, py])
+        win, shift = _windows(img, pos, self.params.window)
+        return self._refine_windows(win, shift, pos, area, bg)
 
     def _refine_windows(
         self,
         win: np.ndarray,
-        ox: np.ndarray,
-        oy: np.ndarray,
-        px: np.ndarray,
-        py: np.ndarray,
+        shift: np.ndarray | None,
+        pos: np.ndarray,
         area: np.ndarray,
         bg: Background,
         level: np.ndarray | None = None,
     ) -> Detections:
-        """Background, peak test and sub-pixel centre of candidates with peaks (px, py).
+        """Background, peak test and sub-pixel centre of candidates with peaks ``pos`` (2, K).
 
-        ``win`` (K, n, n): the frame around each peak; ``ox``/``oy`` (K, n) the
-        windows' column / row coordinates relative to the peak.
+        ``win`` (K, n, n): the frame around each peak; ``shift`` (2, K) each
+        window's centre minus its peak (x, y), None if all are centred.
         """
         p = self.params
         half = p.window
-        local = _border_background(win, bg.at(px, py) if level is None else level, bg.sigma)
-        g = win - local[:, None, None]
-        k = g.shape[0]
-        cy = -oy[:, 0]
-        cx = -ox[:, 0]
-        peak = g[np.arange(k), cy, cx]
-        if p.threshold > 0:
-            ok = win[np.arange(k), cy, cx] > p.threshold
+        k = win.shape[0]
+        local = _border_background(win, bg.at_points(pos) if level is None else level, bg.sigma)
+        g = np.subtract(win, local[:, None, None], dtype=np.float64)
+        if shift is None:
+            peak_raw = win[:, half, half]
+            peak = g[:, half, half]
         else:
-            ok = peak >= p.peak_sigma * bg.sigma
+            cy, cx = half - shift[1], half - shift[0]
+            peak_raw = win[np.arange(k), cy, cx]
+            peak = g[np.arange(k), cy, cx]
+        ok = peak_raw > p.threshold if p.threshold > 0 else peak >= p.peak_sigma * bg.sigma
         if p.centroid == "gaussian":
             # Start the weight width at the spot's: pixels above half maximum
             # cover pi * 2 ln 2 * s^2 of a Gaussian spot.
-            n_half = np.count_nonzero(g > 0.5 * peak[:, None, None], axis=(1, 2))
-            dx, dy, _ = _gaussian_centroid(g, ox, oy, p.psf_sigma, half, s2_start=n_half / 4.355)
-        elif p.centroid == "threshold":
-            dx, dy = _threshold_centroid(
-                g, ox, oy, p.centroid_threshold_sigma * bg.sigma, p.upsample
+            n_half = np.add.reduce(
+                (g > 0.5 * peak[:, None, None]).reshape(k, -1), axis=1, dtype=np.float64
             )
+            off, _ = _gaussian_centroid(g, shift, p.psf_sigma, half, s2_start=n_half / 4.355)
         else:
-            fg_thr = (
-                (p.threshold - local)
-                if p.threshold > 0
-                else np.full(k, p.threshold_sigma * bg.sigma)
-            )
-            b = g > fg_thr[:, None, None]
-            nb = np.maximum(b.sum(axis=(1, 2)), 1)
-            dx = (b.sum(axis=1) * ox).sum(axis=1) / nb
-            dy = (b.sum(axis=2) * oy).sum(axis=1) / nb
+            u = _window_constants(2 * half + 1)[0]
+            ox = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[0][:, None]
+            oy = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[1][:, None]
+            if p.centroid == "threshold":
+                off = np.stack(
+                    _threshold_centroid(
+                        g, ox, oy, p.centroid_threshold_sigma * bg.sigma, p.upsample
+                    )
+                )
+            else:
+                fg_thr = (
+                    (p.threshold - local)
+                    if p.threshold > 0
+                    else np.full(k, p.threshold_sigma * bg.sigma)
+                )
+                b = g > fg_thr[:, None, None]
+                nb = np.maximum(b.sum(axis=(1, 2)), 1)
+                off = np.stack(
+                    [(b.sum(axis=1) * ox).sum(axis=1) / nb, (b.sum(axis=2) * oy).sum(axis=1) / nb]
+                )
         flux = g.sum(axis=(1, 2))
         # A spot adds light: a window darker than its border on the whole (a
         # compression artefact, the edge of a bright region) is not one.
-        ok &= np.isfinite(dx) & np.isfinite(dy) & (flux > 0)
+        ok &= np.isfinite(off).all(axis=0) & (flux > 0)
+        uv = (pos + off).T
+        if ok.all() and k <= p.max_spots:
+            return Detections(uv, area, flux)
         idx = np.flatnonzero(ok)
         if idx.size > p.max_spots:
             idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]
-        uv = np.column_stack([px[idx] + dx[idx], py[idx] + dy[idx]])
-        return Detections(uv, area[idx], flux[idx])
+        return Detections(uv[idx], area[idx], flux[idx])
 
 
 def _elongation(x: np.ndarray, y: np.ndarray, label: np.ndarray, area: np.ndarray) -> np.ndarray:

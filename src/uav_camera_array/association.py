@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from .camera import CameraBank
 from .config import from_parameters, param
 from .errors import UserError
 from .types import DetectionFrame, Detections, Observations
@@ -434,6 +435,8 @@ class Associator:
         self.stats = AssociationStats()
         self._cos_parallax = math.cos(math.radians(self.params.min_parallax_deg))
         self._pair_ok, self._partner_rank = self._seed_pair_table()
+        self.bank = CameraBank.of(self.cameras)
+        self._pair_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ public
 
@@ -493,7 +496,7 @@ class Associator:
     # ------------------------------------------------------------------ steps
 
     def _rays(self, frameset: FrameSet) -> _Views:
-        cams, uvs, rays = [], [], []
+        cams, uvs = [], []
         for name, frame in frameset.frames.items():
             i = self.index.get(name)
             if i is None:
@@ -505,26 +508,38 @@ class Associator:
                 continue
             if len(det) > self.params.max_detections:
                 det = det.select(np.argsort(-det.area, kind="stable")[: self.params.max_detections])
-            b = self.cameras[i].bearings(det.uv)
-            good = np.isfinite(b).all(axis=1)
-            if not good.all():
-                det, b = det.select(good), b[good]
-            if len(det) == 0:
-                continue
             cams.append(i)
             uvs.append(det.uv)
-            rays.append(b @ self.rotations[i].T)
-        order = np.argsort(cams, kind="stable")
-        n = len(cams)
-        count = np.array([len(uvs[k]) for k in order], np.int64)
-        nmax = int(count.max()) if n else 0
-        R = np.zeros((n, nmax, 3))
-        UV = np.zeros((n, nmax, 2))
-        for s, k in enumerate(order):
-            R[s, : count[s]] = rays[k]
-            UV[s, : count[s]] = uvs[k]
-        cam_idx = np.array([cams[k] for k in order], np.int64)
-        return _Views(cam_idx, count, R, UV, self.centers[cam_idx], self.focal[cam_idx])
+        if not cams:
+            return _Views(
+                np.zeros(0, np.int64),
+                np.zeros(0, np.int64),
+                np.zeros((0, 0, 3)),
+                np.zeros((0, 0, 2)),
+                np.zeros((0, 3)),
+                np.zeros(0),
+            )
+        # All cameras' detections undistorted in one call (camera.CameraBank), then
+        # scattered into the zero-padded per-camera slots, in camera order.
+        cam = np.repeat(np.asarray(cams, np.int64), [len(u) for u in uvs])
+        uv = np.concatenate(uvs) if len(uvs) > 1 else uvs[0]
+        rays = self.bank.rays(cam, uv)
+        good = np.isfinite(rays).all(axis=1)
+        if not good.all():
+            cam, uv, rays = cam[good], uv[good], rays[good]
+        order = np.argsort(cam, kind="stable")
+        cam, uv, rays = cam[order], uv[order], rays[order]
+        present = np.flatnonzero(np.bincount(cam, minlength=len(self.cameras)))
+        slot = np.searchsorted(present, cam)
+        count = np.bincount(slot, minlength=present.size)
+        start = np.cumsum(count) - count
+        pos = np.arange(cam.size) - start[slot]
+        nmax = int(count.max()) if cam.size else 0
+        R = np.zeros((present.size, nmax, 3))
+        UV = np.zeros((present.size, nmax, 2))
+        R[slot, pos] = rays
+        UV[slot, pos] = uv
+        return _Views(present, count, R, UV, self.centers[present], self.focal[present])
 
     def _pair_seeds(self, v: _Views) -> np.ndarray:
         """Gated Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b)."""
@@ -544,15 +559,17 @@ class Associator:
         # rays (zero) get unit norms so no NaN is made; they are masked below.
         wa = v.focal[ib][:, None] / np.where(la > 0, la, 1.0)
         wb = v.focal[ia][:, None] / np.where(lb > 0, lb, 1.0)
+        # Padding rays (zero) have a zero triple product: a NaN weight keeps them out
+        # of the gate (cheaper than masking the gated candidates afterwards).
+        slots = np.arange(v.rays.shape[1])
+        wa[slots[None, :] >= v.count[ia][:, None]] = np.nan
+        wb[slots[None, :] >= v.count[ib][:, None]] = np.nan
         cost = triple * (wa[:, :, None] + wb[:, None, :])
         if p.epipolar_metric == "image":
             cost = self._image_cost(v, ia, ib, cost.shape)
         q, i, j = np.nonzero(cost <= p.epipolar_gate_px)
         if q.size == 0:
             return np.zeros((0, 4), np.int64)
-        # Padding rays are zero: their triple product is 0, so they must be masked.
-        real = (i < v.count[ia[q]]) & (j < v.count[ib[q]])
-        q, i, j = q[real], i[real], j[real]
         front = self._in_front(v, ia[q], ib[q], v.rays[ia[q], i], v.rays[ib[q], j])
         q, i, j = q[front], i[front], j[front]
         if q.size == 0:
@@ -582,6 +599,16 @@ class Associator:
 
     def _pairs(self, cams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Seeding pairs among the cameras present (slot indices), every camera in at least one."""
+        key = cams.tobytes()
+        hit = self._pair_cache.get(key)
+        if hit is None:
+            # A rig has few distinct sets of cameras present: computed once each.
+            if len(self._pair_cache) >= 256:
+                self._pair_cache.clear()
+            hit = self._pair_cache[key] = self._pairs_of(cams)
+        return hit
+
+    def _pairs_of(self, cams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ia, ib = np.triu_indices(cams.size, 1)
         use = self._pair_ok[cams[ia], cams[ib]]
         slot = {int(c): s for s, c in enumerate(cams)}
@@ -791,14 +818,17 @@ def _hungarian_by_pair(
     """
     keep = np.ones(q.size, bool)
     n = int(max(i.max(), j.max())) + 1
-    _, rinv, rcnt = np.unique(q * n + i, return_inverse=True, return_counts=True)
-    _, cinv, ccnt = np.unique(q * n + j, return_inverse=True, return_counts=True)
-    sel = np.flatnonzero((rcnt[rinv] > 1) | (ccnt[cinv] > 1))
+    rkey, ckey = q * n + i, q * n + j
+    size = int(q.max()) * n + n
+    sel = np.flatnonzero(
+        (np.bincount(rkey, minlength=size)[rkey] > 1)
+        | (np.bincount(ckey, minlength=size)[ckey] > 1)
+    )
     if sel.size == 0:
         return keep
     # Uncontested candidates are 1x1 problems of their own: only the contested go in.
-    rows, ri = np.unique(q[sel] * n + i[sel], return_inverse=True)
-    cols, ci = np.unique(q[sel] * n + j[sel], return_inverse=True)
+    rows, ri = np.unique(rkey[sel], return_inverse=True)
+    cols, ci = np.unique(ckey[sel], return_inverse=True)
     big = gate * 1e3 + 1.0
     m = np.full((rows.size, cols.size), big)
     m[ri, ci] = cost[sel]

@@ -223,8 +223,9 @@ def _pinhole_distort(
     ``c``: the 8 coefficients, scalars or one array each (per-point cameras; then
     ``rational`` says whether any of k4..k6 is non-zero, and rows without them get
     a denominator of exactly 1, so the same results). Returns ``xd, yd`` and, if
-    asked, the entries ``(j00, j01 = j10, j11)`` of the symmetric Jacobian d(xd, yd)/d(x, y), as separate arrays (cheaper than an
-    (N, 2, 2) stack in the Newton loop).
+    asked, the entries ``(j00, j01 = j10, j11)`` of the symmetric Jacobian
+    d(xd, yd)/d(x, y), as separate arrays (cheaper than an (N, 2, 2) stack in the
+    Newton loop).
     """
     k1, k2, p1, p2, k3, k4, k5, k6 = c
     x2, y2, xy = x * x, y * y, x * y

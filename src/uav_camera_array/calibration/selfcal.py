@@ -87,6 +87,9 @@ class SelfCalParams:
 
     max_offset: float = param(1.0, "largest clock offset searched between two cameras (s)", min=0.0)
     offset_step: float = param(0.02, "coarse offset search step (s)", min=1e-4)
+    search_span: float = param(
+        30.0, "length of flight searched for each camera's clock offset (s)", min=1.0
+    )
     rate_window: float = param(
         10.0, "window over which the offset is re-estimated to find the clock rate (s)", min=0.5
     )
@@ -426,6 +429,25 @@ def _pair_rows(
     return rows[q], a.bearing[rows[q]], bb
 
 
+def _search_rows(
+    t: np.ndarray, usable: np.ndarray, params: SelfCalParams, rng: np.random.Generator
+) -> np.ndarray:
+    """Sightings for a clock-offset search: those of the ``search_span`` s window with
+    the most usable sightings (a constant offset fits a short stretch even when the
+    clock drifts), at most ``sample`` of them."""
+    idx = np.flatnonzero(usable)
+    if idx.size == 0:
+        return idx
+    ts = np.sort(t[idx])
+    if ts[-1] - ts[0] > params.search_span:
+        counts = np.searchsorted(ts, ts + params.search_span, side="right") - np.arange(ts.size)
+        lo = ts[int(np.argmax(counts))]
+        idx = idx[(t[idx] >= lo) & (t[idx] <= lo + params.search_span)]
+    if idx.size > params.sample:
+        idx = np.sort(rng.choice(idx, params.sample, replace=False))
+    return idx
+
+
 def _essential(
     ba: np.ndarray, bb: np.ndarray, thr: float, seed: int, iters: int = 2000
 ) -> tuple[np.ndarray | None, np.ndarray]:
@@ -462,9 +484,15 @@ def initial_pair(
     """
     f = min(_focal(a), _focal(b))
     n = len(a)
-    rows = np.arange(n)
-    if n > params.sample:
-        rows = np.sort(rng.choice(n, params.sample, replace=False))
+    # search where b saw something within the offset range of a's sightings
+    tb = np.sort(b.t)
+    if tb.size:
+        j = np.clip(np.searchsorted(tb, a.t), 1, max(tb.size - 1, 1))
+        gap = np.minimum(np.abs(a.t - tb[j - 1]), np.abs(tb[np.minimum(j, tb.size - 1)] - a.t))
+        near = gap <= params.max_offset + params.max_gap
+    else:
+        near = np.zeros(n, dtype=bool)
+    rows = _search_rows(a.t, near, params, rng)
     # Offset search: E-RANSAC inliers at a coarse threshold that absorbs the drift
     # of an unknown clock rate and the grid step.
     grid = np.arange(-params.max_offset, params.max_offset + 1e-9, params.offset_step)
@@ -727,9 +755,8 @@ def register_camera(
             fit a pose at any clock offset.
     """
     f = _focal(ct)
-    rows = np.arange(len(ct))
-    if rows.size > params.sample:
-        rows = np.sort(rng.choice(rows.size, params.sample, replace=False))
+    near = (ct.t >= nodes.T.min() - params.max_offset) & (ct.t <= nodes.T.max() + params.max_offset)
+    rows = _search_rows(ct.t, near, params, rng)
     grid = np.arange(-params.max_offset, params.max_offset + 1e-9, params.offset_step)
 
     def rows_at(sel: np.ndarray, off: float, rate: float):

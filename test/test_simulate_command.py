@@ -234,3 +234,29 @@ def test_a_run_that_fails_part_way_leaves_a_readable_bag(tmp_path, scenario_file
         images = sum(i.count for t, i in r.topics.items() if t.endswith("/compressed"))
         assert images == 6 and r.stats.skipped == 0
         assert len(list(r.messages())) > 6
+
+
+@pytest.mark.parametrize("mode, method", [("nir", "spot"), ("visible", "vibe")])
+def test_bag_config_folder_sets_the_detector_for_the_scene(tmp_path, capsys, mode, method):
+    """BAG/config holds the package's parameter files and, winning over detector.yaml, the
+    detector that sees what the scene renders (bright lamps: spot; dark silhouettes among
+    clouds: ViBe); the summary prints the replay command that uses it."""
+    from uav_camera_array import config
+
+    doc = {**SCENARIO, "duration": 0.2, "scene": {**SCENARIO["scene"], "mode": mode}}
+    path = tmp_path / f"{mode}.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "bag"
+    assert main(["simulate", str(path), "-o", str(out)]) == 0
+    folder = out / "config"
+    assert {"pipeline.yaml", "detector.yaml", "tracker.yaml"} <= {p.name for p in folder.iterdir()}
+    params = config.unflatten(config.load_parameters([folder], "detector"))
+    assert params["method"] == method
+    # Everything else is the package's own detector.yaml.
+    shipped = config.unflatten(
+        config.load_parameters([folder / "pipeline.yaml", folder / "detector.yaml"], "detector")
+    )
+    assert {k: v for k, v in params.items() if k != "method"} == {
+        k: v for k, v in shipped.items() if k != "method"
+    }
+    assert f"--config {folder}" in capsys.readouterr().out

@@ -1,7 +1,10 @@
 """``uav-camera-array simulate SCENARIO.yaml -o BAG``: render a synthetic flight into a rosbag2.
 
 Thin action over :func:`uav_camera_array.sim.record.simulate`: load the scenario,
-render, print what was written.
+render, print what was written. BAG/config/ gets the package's parameter files plus
+the detector that suits the scene (a NIR scene's lamps are bright spots; a visible
+sky's UAVs are dark silhouettes among moving clouds, which ViBe's background model
+separates), so ``replay BAG --config BAG/config`` detects what was rendered.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import sys
 from pathlib import Path
 
 from ..bagio import BagError
+from ..pipeline import default_config_paths
 from ..sim.record import simulate
 from ..sim.scenario import ScenarioError, load_scenario
 
@@ -23,7 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Render the cameras of a scenario (config/scenarios/*.yaml) through their "
         "lens models into a rosbag2: PNG CompressedImage on /<camera>/image_raw/compressed "
         "(or raw Image with --raw-images), CameraInfo, /ground_truth/tracks and /tf_static; "
-        "plus BAG/calib/ (the true calibration), BAG/truth.csv and BAG/truth_pixels.csv.",
+        "plus BAG/calib/ (the true calibration), BAG/truth.csv, BAG/truth_pixels.csv and "
+        "BAG/config/ (the package's parameter files with the detector suited to the scene, "
+        "for replay --config).",
     )
     parser.add_argument(
         "scenario", type=Path, metavar="SCENARIO.yaml",
@@ -78,6 +84,31 @@ def resolve_scenario(path: Path) -> Path:
     return path
 
 
+# Detector method per scene mode (sim.scenario.SceneSpec.mode): NIR lamps are bright
+# compact spots; visible-light UAVs are dark silhouettes that a spot detector misses
+# among the clouds' edges, and that ViBe's background model (polarity dark) isolates.
+SCENE_DETECTOR = {"nir": "spot", "visible": "vibe"}
+SCENE_CONFIG = "scenario_detector.yaml"  # sorts after detector.yaml: it wins
+
+
+def write_replay_config(out: Path, mode: str) -> Path:
+    """``out/config/``: the package's parameter files and the scene's detector method.
+
+    Raises :class:`OSError` if the folder cannot be written.
+    """
+    folder = out / "config"
+    folder.mkdir(parents=True, exist_ok=True)
+    for source in default_config_paths():
+        for path in sorted(Path(source).glob("*.yaml")):
+            shutil.copyfile(path, folder / path.name)
+    method = SCENE_DETECTOR.get(mode, "spot")
+    (folder / SCENE_CONFIG).write_text(
+        f"# Written by 'uav-camera-array simulate' for a {mode} scene.\n"
+        f'detector:\n  ros__parameters:\n    method: "{method}"\n'
+    )
+    return folder
+
+
 def run(args: argparse.Namespace) -> int:
     """Simulate; returns 0. Raises ScenarioError / BagError (one-line UserErrors)."""
     if args.duration is not None and not args.duration > 0:
@@ -100,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         png_level=args.png_level,
     )
+    config_dir = write_replay_config(out, scenario.scene.mode)
     frames = sum(result.frames.values())
     print(
         f"simulated {scenario.name}: {result.duration:.1f} s, {len(result.frames)} cameras, "
@@ -109,5 +141,9 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"bag: {out} ({result.bag_bytes / 1e6:.1f} MB); calibration: {out / 'calib'}; truth: {out / 'truth.csv'}"
+    )
+    print(
+        f"replay it: uav-camera-array replay {out} --calib {out / 'calib'} "
+        f"--config {config_dir} -o OUT"
     )
     return 0

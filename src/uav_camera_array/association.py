@@ -567,9 +567,12 @@ class Associator:
         cost = triple * (wa[:, :, None] + wb[:, None, :])
         if p.epipolar_metric == "image":
             cost = self._image_cost(v, ia, ib, cost.shape)
-        q, i, j = np.nonzero(cost <= p.epipolar_gate_px)
-        if q.size == 0:
+        flat = np.flatnonzero(cost <= p.epipolar_gate_px)  # cheaper than a 3-D nonzero
+        if flat.size == 0:
             return np.zeros((0, 4), np.int64)
+        N = cost.shape[2]
+        q, ij = np.divmod(flat, N * N)
+        i, j = np.divmod(ij, N)
         front = self._in_front(v, ia[q], ib[q], v.rays[ia[q], i], v.rays[ib[q], j])
         q, i, j = q[front], i[front], j[front]
         if q.size == 0:
@@ -669,14 +672,34 @@ class Associator:
         """Least-squares intersection of each group's rays: ``sum (I - d d^T) X = sum (I - d d^T) C``."""
         m = views >= 0  # (S, n)
         d = v.rays[np.arange(v.n)[None, :], np.where(m, views, 0)] * m[..., None]  # (S, n, 3)
-        A = m.sum(axis=1)[:, None, None] * np.eye(3) - np.transpose(d, (0, 2, 1)) @ d
-        dc = (d * v.centers[None]).sum(axis=2)
-        rhs = m.astype(float) @ v.centers - (np.transpose(d, (0, 2, 1)) @ dc[..., None])[..., 0]
-        det = np.linalg.det(A)
+        # The six entries of the symmetric A and the adjugate solve, elementwise over
+        # the seeds: far cheaper than batched 3x3 matmuls and LAPACK on ~100 tiny systems.
+        d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
+        k = m.sum(axis=1).astype(np.float64)
+        a00 = k - (d0 * d0).sum(axis=1)
+        a11 = k - (d1 * d1).sum(axis=1)
+        a22 = k - (d2 * d2).sum(axis=1)
+        a01 = -(d0 * d1).sum(axis=1)
+        a02 = -(d0 * d2).sum(axis=1)
+        a12 = -(d1 * d2).sum(axis=1)
+        C = v.centers
+        dc = d0 * C[:, 0] + d1 * C[:, 1] + d2 * C[:, 2]  # (S, n)
+        mf = m.astype(np.float64)
+        b0 = mf @ C[:, 0] - (d0 * dc).sum(axis=1)
+        b1 = mf @ C[:, 1] - (d1 * dc).sum(axis=1)
+        b2 = mf @ C[:, 2] - (d2 * dc).sum(axis=1)
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        det = a00 * c00 + a01 * c01 + a02 * c02
         good = det > 1e-9
         X = np.full((views.shape[0], 3), np.nan)
         if good.any():
-            X[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
+            inv = 1.0 / np.where(good, det, 1.0)
+            x0 = (c00 * b0 + c01 * b1 + c02 * b2) * inv
+            x1 = (c01 * b0 + (a00 * a22 - a02 * a02) * b1 + (a01 * a02 - a00 * a12) * b2) * inv
+            x2 = (c02 * b0 + (a01 * a02 - a00 * a12) * b1 + (a00 * a11 - a01 * a01) * b2) * inv
+            X[good] = np.stack([x0, x1, x2], axis=1)[good]
         return X
 
     def _grow(self, v: _Views, X: np.ndarray, force: np.ndarray, preds: np.ndarray):

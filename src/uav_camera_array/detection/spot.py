@@ -144,7 +144,21 @@ class Background:
     sigma: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_grid", self._pad())
+        grid = self._pad()
+        ny, nx = grid.shape
+        object.__setattr__(self, "_grid", grid)
+        # Constants of at_points (which runs on a handful of points per ROI frame,
+        # where building them per call costs more than the interpolation).
+        object.__setattr__(
+            self,
+            "_lookup",
+            (
+                grid.ravel(),
+                np.array([[nx - 1.0], [ny - 1.0]]),
+                np.array([[nx - 2], [ny - 2]]),
+                np.array([0, 1, nx, nx + 1]),
+            ),
+        )
 
     def _padded(self) -> np.ndarray:
         return self._grid  # type: ignore[attr-defined]
@@ -168,17 +182,18 @@ class Background:
 
     def at_points(self, xy: np.ndarray) -> np.ndarray:
         """:meth:`at` for positions ``xy`` (2, K): x row and y row."""
-        lv = self._padded()
-        ny, nx = lv.shape
-        # Both axes at once, and the four tile centres around each point in one
-        # gather: the ROI search calls this on a handful of points per frame.
-        f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), [[nx - 1.0], [ny - 1.0]])
-        i0 = np.minimum(f.astype(np.int64), [[nx - 2], [ny - 2]])
-        wx, wy = f - i0
-        q = lv.take((i0[1] * nx + i0[0])[:, None] + [0, 1, nx, nx + 1])  # (K, 4)
-        top = q[:, 0] * (1 - wx) + q[:, 1] * wx
-        bottom = q[:, 2] * (1 - wx) + q[:, 3] * wx
-        return top * (1 - wy) + bottom * wy
+        flat, f_max, i_max, corners = self._lookup  # type: ignore[attr-defined]
+        # Both axes at once, the four tile centres around each point in one
+        # gather and the two interpolation steps as sums over pairs.
+        f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), f_max)
+        i0 = np.minimum(f.astype(np.int64), i_max)
+        k = f.shape[1]
+        wt = np.empty((2, k, 2))
+        np.subtract(f, i0, out=wt[:, :, 1])
+        np.subtract(1.0, wt[:, :, 1], out=wt[:, :, 0])
+        q = flat.take((i0[1] * corners[2] + i0[0])[:, None] + corners).reshape(k, 2, 2)
+        top_bottom = np.add.reduce(q * wt[0][:, None, :], axis=2)
+        return np.add.reduce(top_bottom * wt[1], axis=1)
 
     def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:
         """Per-pixel level + k sigma as :meth:`at` gives it (float32, ``shape``)."""
@@ -388,18 +403,21 @@ def _gaussian_centroid(
         np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[1], out=prof[1])
         mom = np.matmul(prof, basis)  # (2, K, 3): sum, first, second moment
         total = mom[:, :, :1]
-        m = mom[:, :, 1:2] / total
+        mean = mom[:, :, 1:] / total  # (2, K, 2): first and second moment per unit weight
+        m = mean[:, :, :1]
         if fixed:
             s2 = sw2
         else:
-            p2 = mom[:, :, 2:3] / total - m * m
+            p2 = mean[:, :, 1:] - m * m
             p2 = (p2[0] + p2[1]) * 0.5
             p2 = np.minimum(np.maximum(p2, 0.05), 0.9 * sw2)
             s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), 0.16), s_max2)
         c = np.minimum(np.maximum(c + (1.0 + s2 / sw2) * (m - c), lo), hi)
         sw2 = s2
     off = c[:, :, 0] if shift is None else c[:, :, 0] + shift
-    off[:, ~((total[0, :, 0] > 0) & (total[1, :, 0] > 0))] = np.nan
+    good = np.minimum.reduce(total[:, :, 0], axis=0) > 0
+    if not good.all():
+        off[:, ~good] = np.nan
     return off, np.sqrt(sw2[:, 0])
 
 

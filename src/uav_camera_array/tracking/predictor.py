@@ -51,8 +51,23 @@ class ConstantVelocityPredictor:
         if x.shape[0] == 0:
             return x.copy(), np.zeros((0, 6, 6))
         dt = np.asarray(dt, dtype=np.float64).reshape(-1)
-        F, _ = self.transition(dt)
-        _, Q = self.transition(np.abs(dt))
-        xp = np.einsum("kij,kj->ki", F, x)
-        Pp = F @ P @ np.transpose(F, (0, 2, 1)) + Q
+        # F = [[I, dt I], [0, I]] and the white-noise-acceleration Q written out per
+        # 3x3 block: F P F^T = [[A + dt (B + B^T) + dt^2 C, B + dt C], [B^T + dt C, C]]
+        # for P = [[A, B], [B^T, C]] -- the products of the 6x6 matrices without
+        # their zero blocks (a tenth of the batched matmuls' time for a few tracks).
+        P = np.asarray(P, dtype=np.float64).reshape(-1, 6, 6)
+        t = dt[:, None, None]
+        a = np.abs(dt)
+        q = self.sigma_a**2
+        xp = x.copy()
+        xp[:, :3] += dt[:, None] * x[:, 3:]
+        FP = P.copy()
+        FP[:, :3, :] += t * P[:, 3:, :]  # F P
+        Pp = FP.copy()
+        Pp[:, :, :3] += t * FP[:, :, 3:]  # (F P) F^T
+        i = np.arange(3)
+        Pp[:, i, i] += (q * a**4 / 4.0)[:, None]
+        Pp[:, i, i + 3] += (q * a**3 / 2.0)[:, None]
+        Pp[:, i + 3, i] += (q * a**3 / 2.0)[:, None]
+        Pp[:, i + 3, i + 3] += (q * a**2)[:, None]
         return xp, Pp

@@ -88,7 +88,7 @@ class SelfCalParams:
     max_offset: float = param(1.0, "largest clock offset searched between two cameras (s)", min=0.0)
     offset_step: float = param(0.02, "coarse offset search step (s)", min=1e-4)
     search_span: float = param(
-        30.0, "length of flight searched for each camera's clock offset (s)", min=1.0
+        60.0, "length of flight searched for each camera's clock offset (s)", min=1.0
     )
     rate_window: float = param(
         10.0, "window over which the offset is re-estimated to find the clock rate (s)", min=0.5
@@ -104,7 +104,7 @@ class SelfCalParams:
     )
     ransac_px: float = param(2.0, "RANSAC inlier threshold (px)", min=0.1)
     coarse_px: float = param(
-        12.0, "inlier threshold during the offset search (px; absorbs clock drift)", min=0.1
+        6.0, "inlier threshold during the offset search (px; absorbs clock drift)", min=0.1
     )
     min_inlier_ratio: float = param(
         0.3, "a camera whose sightings fit less than this fraction is excluded", min=0.0, max=1.0
@@ -429,6 +429,22 @@ def _pair_rows(
     return rows[q], a.bearing[rows[q]], bb
 
 
+def _plateau_centre(grid: np.ndarray, scores: np.ndarray) -> float:
+    """The middle of the run of offsets around the best score that score within 1 %
+    of it. Along a smooth flight a small clock shift is partly absorbed by the
+    geometry, so the inlier count has a flat top rather than a peak; its middle is
+    the unbiased pick and the adjustment refines it."""
+    i = int(np.argmax(scores))
+    top = scores >= scores[i] - max(2.0, 0.01 * scores[i])
+    lo = i
+    while lo > 0 and top[lo - 1]:
+        lo -= 1
+    hi = i
+    while hi < grid.size - 1 and top[hi + 1]:
+        hi += 1
+    return float(0.5 * (grid[lo] + grid[hi]))
+
+
 def _search_rows(
     t: np.ndarray, usable: np.ndarray, params: SelfCalParams, rng: np.random.Generator
 ) -> np.ndarray:
@@ -517,7 +533,7 @@ def initial_pair(
             f"{b.name}: its sightings fit no epipolar geometry with {a.name} at any clock "
             f"offset within +-{params.max_offset:g} s (best {int(scores.max(initial=0))} inliers)"
         )
-    delta = float(grid[int(np.argmax(scores))])
+    delta = _plateau_centre(grid, scores)
     _, ba, bb = _pair_rows(a, b, rows, delta, 0.0, params.max_gap)
     _check_not_degenerate(a.name, ba)
     E, inl = _essential(ba, bb, params.coarse_px / f, params.seed)
@@ -784,7 +800,7 @@ def register_camera(
             f"{ct.name}: its sightings fit no camera pose at any clock offset within "
             f"+-{params.max_offset:g} s (best {int(scores.max())} of {most} inliers)"
         )
-    off = float(grid[int(np.argmax(scores))])
+    off = _plateau_centre(grid, scores)
     r, X = rows_at(rows, off, 0.0)
     pose, inl = _pnp(ct.bearing[r], X, params.coarse_px / f, params.seed)
     assert pose is not None

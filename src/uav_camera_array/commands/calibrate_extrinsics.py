@@ -2,8 +2,9 @@
 
 Thin action over :mod:`uav_camera_array.calibration.extrinsics` (NIR landing
 paper 2.2): reads the control points (``name,x,y,z``) and their pixels (a CSV
-``camera,name,u,v``, or bright spots found in one calibration image per camera
-and named through ``--initial`` poses or ``--order``), fits every camera, and
+``camera,name,u,v``, or bright spots found in one calibration image per camera,
+or in the first image of each camera's stream in a bag, named through
+``--initial`` poses or ``--order``), fits every camera, and
 writes ``OUT/extrinsics.yaml`` plus ``OUT/extrinsics_report.json``; prints the
 per-camera fit, the per-point residuals and the leave-one-out table (Table 6).
 Cameras that cannot be placed are named with the reason, and the others written.

@@ -551,7 +551,8 @@ class Associator:
         Ra, Rb = v.rays[ia], v.rays[ib]  # (Q, N, 3)
         na = _cross(t[:, None, :], Ra)
         nb = _cross(t[:, None, :], Rb)
-        triple = np.abs(na @ np.transpose(Rb, (0, 2, 1)))  # (Q, N, N) |t . (a x b)|
+        triple = na @ np.transpose(Rb, (0, 2, 1))  # (Q, N, N) t . (a x b)
+        np.abs(triple, out=triple)  # in place: the (Q, N, N) arrays are the big ones
         la = np.sqrt(np.einsum("qnk,qnk->qn", na, na))
         lb = np.sqrt(np.einsum("qnk,qnk->qn", nb, nb))
         # Eq. 5 on the viewing sphere (epipolar_cost_sphere); sin = angle to 1e-5
@@ -564,7 +565,7 @@ class Associator:
         slots = np.arange(v.rays.shape[1])
         wa[slots[None, :] >= v.count[ia][:, None]] = np.nan
         wb[slots[None, :] >= v.count[ib][:, None]] = np.nan
-        cost = triple * (wa[:, :, None] + wb[:, None, :])
+        cost = np.multiply(triple, wa[:, :, None] + wb[:, None, :], out=triple)
         if p.epipolar_metric == "image":
             cost = self._image_cost(v, ia, ib, cost.shape)
         flat = np.flatnonzero(cost <= p.epipolar_gate_px)  # cheaper than a 3-D nonzero
@@ -663,7 +664,8 @@ class Associator:
         U = V / np.where(r > 0, r, 1.0)[..., None]
         cos = U @ np.transpose(v.rays, (0, 2, 1))  # (n, S, N); padding rays give 0
         best = np.argmax(cos, axis=2)
-        bc = np.take_along_axis(cos, best[..., None], axis=2)[..., 0]
+        N = cos.shape[2]
+        bc = cos.reshape(-1)[np.arange(best.size) * N + best.reshape(-1)].reshape(best.shape)
         err = v.focal[:, None] * np.sqrt(np.maximum(1.0 - bc**2, 0.0))
         err[bc <= 0] = np.inf
         return best.T, err.T

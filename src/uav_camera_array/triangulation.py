@@ -366,6 +366,26 @@ def _inverse_3x3(H: np.ndarray) -> np.ndarray:
         return adj * np.where(det != 0, 1.0 / det, np.nan)[:, None, None]
 
 
+_HARTLEY: dict[int, tuple[CameraBank, np.ndarray, float, np.ndarray]] = {}
+
+
+def _hartley(bank: CameraBank) -> tuple[np.ndarray, float, np.ndarray]:
+    """The DLT's normalisation of a rig: centroid, RMS spread, normalised centres (3, n).
+
+    Depends on the cameras only, so it is kept per camera bank (which are cached).
+    """
+    hit = _HARTLEY.get(id(bank))
+    if hit is None or hit[0] is not bank:
+        c_bar = bank.C.mean(axis=0)
+        spread = np.sqrt(np.mean(np.sum((bank.C - c_bar) ** 2, axis=1)))
+        c_scale = float(spread) if spread > 0 else 1.0
+        centre_n = np.ascontiguousarray(((bank.C - c_bar) / c_scale).T)
+        if len(_HARTLEY) >= 16:
+            _HARTLEY.pop(next(iter(_HARTLEY)))
+        hit = _HARTLEY[id(bank)] = (bank, c_bar, c_scale, centre_n)
+    return hit[1], hit[2], hit[3]
+
+
 class _Problem:
     """The sightings of one :func:`triangulate` call with per-sighting geometry."""
 
@@ -431,10 +451,7 @@ class _Problem:
         # their RMS distance from it 1, so that A^T A is well conditioned. (The
         # inhomogeneous part of the solution does not depend on it; eq. 10's
         # unit-norm constraint does, mildly.)
-        self.c_bar = self.C.mean(axis=0)
-        spread = np.sqrt(np.mean(np.sum((self.C - self.c_bar) ** 2, axis=1)))
-        self.c_scale = float(spread) if spread > 0 else 1.0
-        self.centre_n = np.ascontiguousarray(((self.C - self.c_bar) / self.c_scale).T)
+        self.c_bar, self.c_scale, self.centre_n = _hartley(self.bank)
         self.ray = self.bank.rays(self.camera, uv)
         # Sightings in camera order: every subset taken from it in order keeps each
         # camera's rows together.

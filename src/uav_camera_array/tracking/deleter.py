@@ -10,6 +10,8 @@ beyond its own uncertainty (a false target, NIR landing paper sec. 3.5).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .track import Track
@@ -41,8 +43,12 @@ class MissDeleter:
         N steps (near the ground, see :class:`StaticClutterMap`); it dies only
         when it misses more than N - M times in a row.
         """
-        speed = float(np.linalg.norm(track.x[3:]))
-        sigma_v = float(np.sqrt(max(np.trace(track.P[3:, 3:]), 0.0) / 3.0))
+        # Plain floats: this runs per track and step, where NumPy calls on
+        # 3-vectors cost more than the arithmetic.
+        vx, vy, vz = track.x[3:].tolist()
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        _, _, _, pvx, pvy, pvz = track.P.diagonal().tolist()
+        sigma_v = math.sqrt(max(pvx + pvy + pvz, 0.0) / 3.0)
         if track.hits >= 2 and speed > self.max_speed + 3.0 * sigma_v:
             return f"speed {speed:.1f} m/s above the limit"
         if track.confirmed:

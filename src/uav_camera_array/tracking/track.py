@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -42,7 +43,8 @@ class Track:
     @property
     def sigma(self) -> float:
         """1-sigma position uncertainty (m), sqrt(trace(P_pos) / 3) as in TrackEstimate."""
-        return float(np.sqrt(max(np.trace(self.P[:3, :3]), 0.0) / 3.0))
+        px, py, pz = self.P.diagonal()[:3].tolist()
+        return math.sqrt(max(px + py + pz, 0.0) / 3.0)
 
     def estimate(self) -> TrackEstimate:
         return TrackEstimate(

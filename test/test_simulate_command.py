@@ -238,10 +238,11 @@ def test_a_run_that_fails_part_way_leaves_a_readable_bag(tmp_path, scenario_file
 
 @pytest.mark.parametrize("mode, method", [("nir", "spot"), ("visible", "vibe")])
 def test_bag_config_folder_sets_the_detector_for_the_scene(tmp_path, capsys, mode, method):
-    """BAG/config holds the package's parameter files and, winning over detector.yaml, the
-    detector that sees what the scene renders (bright lamps: spot; dark silhouettes among
-    clouds: ViBe); the summary prints the replay command that uses it."""
+    """BAG/config holds the package's parameter files, detector.yaml with the method that
+    sees what the scene renders (bright lamps: spot; dark silhouettes among clouds: ViBe)
+    and otherwise unchanged; the summary prints the replay command that uses it."""
     from uav_camera_array import config
+    from uav_camera_array.pipeline import find_data
 
     doc = {**SCENARIO, "duration": 0.2, "scene": {**SCENARIO["scene"], "mode": mode}}
     path = tmp_path / f"{mode}.yaml"
@@ -249,14 +250,9 @@ def test_bag_config_folder_sets_the_detector_for_the_scene(tmp_path, capsys, mod
     out = tmp_path / "bag"
     assert main(["simulate", str(path), "-o", str(out)]) == 0
     folder = out / "config"
-    assert {"pipeline.yaml", "detector.yaml", "tracker.yaml"} <= {p.name for p in folder.iterdir()}
-    params = config.unflatten(config.load_parameters([folder], "detector"))
-    assert params["method"] == method
-    # Everything else is the package's own detector.yaml.
-    shipped = config.unflatten(
-        config.load_parameters([folder / "pipeline.yaml", folder / "detector.yaml"], "detector")
-    )
-    assert {k: v for k, v in params.items() if k != "method"} == {
-        k: v for k, v in shipped.items() if k != "method"
-    }
+    shipped_dir = find_data("config")
+    assert {p.name for p in folder.glob("*.yaml")} == {p.name for p in shipped_dir.glob("*.yaml")}
+    got = config.unflatten(config.load_parameters([folder / "detector.yaml"], "detector"))
+    shipped = config.unflatten(config.load_parameters([shipped_dir / "detector.yaml"], "detector"))
+    assert got == {**shipped, "method": method}
     assert f"--config {folder}" in capsys.readouterr().out

@@ -1,8 +1,8 @@
 """``uav-camera-array simulate SCENARIO.yaml -o BAG``: render a synthetic flight into a rosbag2.
 
 Thin action over :func:`uav_camera_array.sim.record.simulate`: load the scenario,
-render, print what was written. BAG/config/ gets the package's parameter files plus
-the detector that suits the scene (a NIR scene's lamps are bright spots; a visible
+render, print what was written. BAG/config/ gets the package's parameter files with
+the detector method that suits the scene (a NIR scene's lamps are bright spots; a visible
 sky's UAVs are dark silhouettes among moving clouds, which ViBe's background model
 separates), so ``replay BAG --config BAG/config`` detects what was rendered.
 """
@@ -10,9 +10,12 @@ separates), so ``replay BAG --config BAG/config`` detects what was rendered.
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
 from pathlib import Path
+
+import yaml
 
 from ..bagio import BagError
 from ..pipeline import default_config_paths
@@ -29,7 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(or raw Image with --raw-images), CameraInfo, /ground_truth/tracks and /tf_static; "
         "plus BAG/calib/ (the true calibration), BAG/truth.csv, BAG/truth_pixels.csv and "
         "BAG/config/ (the package's parameter files with the detector suited to the scene, "
-        "for replay --config).",
+        "for replay --config or the launch file's config_dir).",
     )
     parser.add_argument(
         "scenario", type=Path, metavar="SCENARIO.yaml",
@@ -88,11 +91,13 @@ def resolve_scenario(path: Path) -> Path:
 # compact spots; visible-light UAVs are dark silhouettes that a spot detector misses
 # among the clouds' edges, and that ViBe's background model (polarity dark) isolates.
 SCENE_DETECTOR = {"nir": "spot", "visible": "vibe"}
-SCENE_CONFIG = "scenario_detector.yaml"  # sorts after detector.yaml: it wins
+# The detector section's own `method:` line (four spaces: directly under ros__parameters).
+_METHOD_LINE = re.compile(r'^(    method:[ \t]*)("[^"]*"|\'[^\']*\'|[A-Za-z_]+)', re.MULTILINE)
 
 
 def write_replay_config(out: Path, mode: str) -> Path:
-    """``out/config/``: the package's parameter files and the scene's detector method.
+    """``out/config/``: the package's parameter files, ``detector.yaml``'s method set
+    for the scene. Both ``replay --config`` and ``ros2 launch ... config_dir:=`` read it.
 
     Raises :class:`OSError` if the folder cannot be written.
     """
@@ -102,10 +107,24 @@ def write_replay_config(out: Path, mode: str) -> Path:
         for path in sorted(Path(source).glob("*.yaml")):
             shutil.copyfile(path, folder / path.name)
     method = SCENE_DETECTOR.get(mode, "spot")
-    (folder / SCENE_CONFIG).write_text(
-        f"# Written by 'uav-camera-array simulate' for a {mode} scene.\n"
-        f'detector:\n  ros__parameters:\n    method: "{method}"\n'
-    )
+    target = folder / "detector.yaml"
+    text = target.read_text() if target.exists() else ""
+    # Edit the line in place to keep the file's comments; if its layout is not the
+    # expected one, write the parsed document back instead.
+    edited = _METHOD_LINE.sub(lambda m: f'{m.group(1)}"{method}"', text, count=1)
+    try:
+        doc = yaml.safe_load(edited) or {}
+        ok = doc["detector"]["ros__parameters"]["method"] == method
+    except (yaml.YAMLError, KeyError, TypeError):
+        doc, ok = {}, False
+    if not ok:
+        doc = yaml.safe_load(text) if text else None
+        doc = doc if isinstance(doc, dict) else {}
+        section = doc.setdefault("detector", {}).setdefault("ros__parameters", {})
+        section["method"] = method
+        edited = yaml.safe_dump(doc, sort_keys=False)
+    header = f"# uav-camera-array simulate: method set to {method!r} for this {mode} scene.\n"
+    target.write_text(header + edited)
     return folder
 
 

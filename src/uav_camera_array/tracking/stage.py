@@ -13,12 +13,12 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-import scipy.sparse
 from scipy.stats import chi2
 
+from ..camera import CameraBank
 from ..config import from_parameters, param
 from ..selection import SelectionParams
-from ..triangulation import Triangulation, TriangulationParams, triangulate
+from ..triangulation import Triangulation, TriangulationParams, _segment_sum, triangulate
 from ..types import Observations, TrackSet
 from .tracker import Tracker, TrackingError, TrackingParams
 
@@ -201,28 +201,29 @@ def triangulate_rays(
     uv = np.asarray(uv, np.float64).reshape(-1, 2)
     P = int(n_points if n_points is not None else (point.max() + 1 if point.size else 0))
     M = point.size
-    d = np.zeros((M, 3))
-    C = np.zeros((M, 3))
-    f = np.zeros(M)
-    axes = np.zeros((M, 2, 3))
-    for c in np.unique(camera):
-        m = camera == c
-        cam = cameras[c]
-        R = np.asarray(cam.pose.rotation)
-        d[m] = cam.bearings(uv[m]) @ R.T
-        C[m] = cam.center
-        f[m] = cam.focal_px
-        axes[m] = R.T[:2]
+    # All sightings through one batched camera model (camera.CameraBank).
+    bank = CameraBank.of(cameras)
+    d = bank.rays(camera, uv)
+    C = bank.C[camera]
+    f = bank.focal[camera]
+    axes = np.transpose(bank.R[camera], (0, 2, 1))[:, :2]  # rows of R^T: camera x, y axes
     inlier = np.isfinite(d).all(axis=1)
     d = np.where(inlier[:, None], d, 0.0)
-    S = scipy.sparse.csr_matrix((np.ones(M), (point, np.arange(M))), shape=(P, M))
 
     def solve(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         w = w * inlier
         Mi = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
         # Per-point sums as one sparse product (np.add.at is slow on small batches).
-        A = (S @ (w[:, None] * Mi.reshape(M, 9))).reshape(P, 3, 3)
-        b = S @ (w[:, None] * (Mi @ C[:, :, None])[..., 0])
+        # Per-point sums in one call (np.add.at is slow on small batches).
+        sums = _segment_sum(
+            point,
+            np.concatenate(
+                [w[:, None] * Mi.reshape(M, 9), w[:, None] * (Mi @ C[:, :, None])[..., 0]], axis=1
+            ),
+            P,
+        )
+        A = sums[:, :9].reshape(P, 3, 3)
+        b = sums[:, 9:]
         ok = np.linalg.det(A) > 1e-30
         X = np.full((P, 3), np.nan)
         X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]

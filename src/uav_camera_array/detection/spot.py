@@ -351,14 +351,14 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
 
 
 def _gaussian_centroid(
-    g: np.ndarray,
+    both: np.ndarray,
     shift: np.ndarray | None,
     psf_sigma: float,
     half: int,
     s2_start: np.ndarray | None = None,
     iterations: int = 2,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Iterated Gaussian-weighted centroid of background-subtracted windows ``g`` (K, n, n).
+) -> np.ndarray:
+    """Iterated Gaussian-weighted centroid of background-subtracted windows.
 
     With weight W of width sw centred at c, the weighted centroid of a Gaussian
     spot of width s at x0 is m = (x0 sw^2 + c s^2) / (s^2 + sw^2); solving for x0
@@ -368,19 +368,20 @@ def _gaussian_centroid(
     a constant background residual has no pull and, with sw = s, the noise
     variance equals the Cramer-Rao bound of a Gaussian spot in white noise
     (8 pi s^4 sigma^2 / F^2 per axis).
-    ``shift`` (2, K): each window's centre minus the peak's position (x, y), or
-    None (all windows centred on their peak); ``s2_start``: (K,) first guess of
-    s^2 (default 1.5^2).
-    Returns offsets (2, K) of the centre from the peak (NaN where the weighted
-    sum is not positive) and the spot widths s (K,).
+    ``both`` (2, K, n, n): the windows and their transposes (the column and the
+    row profile then come from one stacked product); ``shift`` (2, K): each
+    window's centre minus the peak's position (x, y), or None (all windows
+    centred on their peak); ``s2_start``: (K,) first guess of s^2 (default 1.5^2).
+    Returns offsets (2, K) of the centre from the peak, NaN where the weighted
+    sum is not positive.
     """
-    k, n = g.shape[0], g.shape[1]
+    k, n = both.shape[1], both.shape[2]
     u, basis, _ = _window_constants(n)
     # Window coordinates u: the weight's centre starts on the peak, -shift, and
     # is kept within +-half/2 of the peak.
     lo, hi = -0.5 * half, 0.5 * half
     if shift is None:
-        c = np.zeros((2, k, 1))
+        c = None  # 0: the first weight is the same along both axes
     else:
         c = (-shift).astype(np.float64)[:, :, None]
         lo, hi = lo + c, hi + c
@@ -392,15 +393,16 @@ def _gaussian_centroid(
         sw2 = np.minimum(np.maximum(s2_start, 0.36), s_max2).reshape(k, 1)
     else:
         sw2 = np.full((k, 1), min(2.25, s_max2))
-    prof = np.empty((2, k, n))
     for _ in range(iterations):
-        d = u - c
-        w = np.exp(d * d * (-0.5 / sw2))  # (2, K, n): column and row weights
+        if c is None:
+            w = np.exp(u * u * (-0.5 / sw2))[None]  # (1, K, n): both axes
+        else:
+            d = u - c
+            w = np.exp(d * d * (-0.5 / sw2))  # (2, K, n): column and row weights
         # Separable weight: the column profile weighted by the row weights and vice
-        # versa. Stacked vector-matrix products: numpy's own small-matrix loop, no
-        # threaded BLAS call per window.
-        np.multiply(np.matmul(w[1][:, None, :], g)[:, 0, :], w[0], out=prof[0])
-        np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[1], out=prof[1])
+        # versa, as stacked vector-matrix products (numpy's own small-matrix loop,
+        # no threaded BLAS call per window).
+        prof = np.matmul(w[::-1, :, None, :], both)[:, :, 0, :] * w
         mom = np.matmul(prof, basis)  # (2, K, 3): sum, first, second moment
         total = mom[:, :, :1]
         mean = mom[:, :, 1:] / total  # (2, K, 2): first and second moment per unit weight
@@ -412,13 +414,14 @@ def _gaussian_centroid(
             p2 = (p2[0] + p2[1]) * 0.5
             p2 = np.minimum(np.maximum(p2, 0.05), 0.9 * sw2)
             s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), 0.16), s_max2)
-        c = np.minimum(np.maximum(c + (1.0 + s2 / sw2) * (m - c), lo), hi)
+        step = (1.0 + s2 / sw2) * (m if c is None else m - c)
+        c = np.minimum(np.maximum(step if c is None else c + step, lo), hi)
         sw2 = s2
     off = c[:, :, 0] if shift is None else c[:, :, 0] + shift
     good = np.minimum.reduce(total[:, :, 0], axis=0) > 0
     if not good.all():
         off[:, ~good] = np.nan
-    return off, np.sqrt(sw2[:, 0])
+    return off
 
 
 def _threshold_centroid(
@@ -457,6 +460,8 @@ class SpotDetector:
         self._since_full = 0
         self._binary: np.ndarray | None = None
         self._flood_warned = False
+        self._roi_key: tuple[int, int] | None = None
+        self._roi: tuple[int, int, np.ndarray, np.ndarray] = (0, 0, np.zeros(2), np.zeros((2, 1)))
         self.last_full_frame = False
 
     def reset(self) -> None:
@@ -568,6 +573,21 @@ class SpotDetector:
 
     # ------------------------------------------------------------------ ROI
 
+    def _roi_constants(self, h: int, w: int) -> tuple[int, int, np.ndarray, np.ndarray]:
+        """Search half-size r, square side, and the bounds of predictions and squares (cached per frame size)."""
+        if self._roi_key != (h, w):
+            half = self.params.window
+            r = max(min(self.params.roi_radius, (min(h, w) - 1) // 2 - half), 0)
+            ns = 2 * r + 1
+            self._roi = (
+                r,
+                ns,
+                np.array([w - 0.5, h - 0.5]),
+                np.array([[w - half - ns], [h - half - ns]]),
+            )
+            self._roi_key = (h, w)
+        return self._roi
+
     def _detect_roi(self, img: np.ndarray, pred: np.ndarray) -> tuple[Detections, bool]:
         """Search windows around predicted positions; ``lost`` if one yields nothing.
 
@@ -578,25 +598,23 @@ class SpotDetector:
         bg = self.background
         assert bg is not None
         h, w = img.shape
+        r, ns, pred_max, corner_max = self._roi_constants(h, w)
         # NaN predictions compare False: dropped with those outside the frame.
-        inside = ((pred >= -0.5) & (pred < (w - 0.5, h - 0.5))).all(axis=1)
+        inside = (pred >= -0.5) & (pred < pred_max)
         if not inside.all():
-            pred = pred[inside]
+            pred = pred[inside.all(axis=1)]
         k = pred.shape[0]
         if k == 0:
             return Detections.empty(), False
-        c = np.rint(pred.T).astype(np.int64)  # (2, K): x, y
         # The search square (half-size r) is kept `half` inside the frame, so the
         # centroid window around the peak is always inside it and centred.
         half = p.window
-        r = max(min(p.roi_radius, (min(h, w) - 1) // 2 - half), 0)
-        ns = 2 * r + 1
         nb = ns + 2 * half
         if nb > h or nb > w:
             raise DetectionError(
                 f"{self.frames.name}: ROI window {nb} px exceeds the {w}x{h} frame"
             )
-        corner = np.minimum(np.maximum(c - r, half), [[w - half - ns], [h - half - ns]])
+        corner = np.minimum(np.maximum(np.rint(pred.T).astype(np.int64) - r, half), corner_max)
         search = _patches(img, ns)[corner[1], corner[0]].reshape(k, -1)  # (K, ns^2)
         at = search.argmax(axis=1)
         peak = search[np.arange(k), at]
@@ -612,18 +630,23 @@ class SpotDetector:
         )
         if not (peak > thr).all():
             return Detections.empty(), True
-        area = np.add.reduce(search > thr[:, None], axis=1, dtype=np.float64)
+        # Integer pixels: x > thr is x >= floor(thr) + 1, a comparison in the
+        # frame's own dtype (floor(thr) + 1 <= peak fits; pixels are >= 0).
+        first = np.maximum(np.floor(thr) + 1.0, 0.0).astype(img.dtype)
+        area = np.add.reduce(
+            (search >= first[:, None]).view(np.uint8), axis=1, dtype=np.uint32
+        ).astype(np.float64)
         if k > 1:
             key = pos[1] * w + pos[0]
-            srt = np.sort(key)
-            if (srt[1:] == srt[:-1]).any():
+            if np.count_nonzero(key[:, None] == key) > k:
                 # Two predictions on one target: keep the first.
                 order = np.argsort(key, kind="stable")
                 keep = np.ones(k, bool)
                 keep[order[1:]] = key[order[1:]] != key[order[:-1]]
                 pos, area, level = pos[:, keep], area[keep], level[keep]
                 k = pos.shape[1]
-        win = _patches(img, 2 * half + 1)[pos[1] - half, pos[0] - half]
+        corner = pos - half
+        win = _patches(img, 2 * half + 1)[corner[1], corner[0]]
         found = self._refine_windows(win, None, pos, area, bg, level)
         return found, len(found) < k
 
@@ -654,7 +677,14 @@ class SpotDetector:
         half = p.window
         k = win.shape[0]
         local = _border_background(win, bg.at_points(pos) if level is None else level, bg.sigma)
-        g = np.subtract(win, local[:, None, None], dtype=np.float64)
+        local3 = local[:, None, None]
+        if p.centroid == "gaussian":
+            # The windows and their transposes, for the centroid's stacked products.
+            both = np.empty((2, *win.shape))
+            g = np.subtract(win, local3, out=both[0])
+            np.subtract(win.transpose(0, 2, 1), local3, out=both[1])
+        else:
+            g = np.subtract(win, local3, dtype=np.float64)
         if shift is None:
             peak_raw = win[:, half, half]
             peak = g[:, half, half]
@@ -669,7 +699,7 @@ class SpotDetector:
             n_half = np.add.reduce(
                 (g > 0.5 * peak[:, None, None]).reshape(k, -1), axis=1, dtype=np.float64
             )
-            off, _ = _gaussian_centroid(g, shift, p.psf_sigma, half, s2_start=n_half / 4.355)
+            off = _gaussian_centroid(both, shift, p.psf_sigma, half, s2_start=n_half / 4.355)
         else:
             u = _window_constants(2 * half + 1)[0]
             ox = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[0][:, None]

@@ -351,7 +351,7 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
 
 
 def _gaussian_centroid(
-    both: np.ndarray,
+    g: np.ndarray,
     shift: np.ndarray | None,
     psf_sigma: float,
     half: int,
@@ -368,15 +368,15 @@ def _gaussian_centroid(
     a constant background residual has no pull and, with sw = s, the noise
     variance equals the Cramer-Rao bound of a Gaussian spot in white noise
     (8 pi s^4 sigma^2 / F^2 per axis).
-    ``both`` (2, K, n, n): the windows and their transposes (the column and the
-    row profile then come from one stacked product); ``shift`` (2, K): each
-    window's centre minus the peak's position (x, y), or None (all windows
-    centred on their peak); ``s2_start``: (K,) first guess of s^2 (default 1.5^2).
+    ``g`` (K, n, n): the windows; ``shift`` (2, K): each window's centre minus
+    the peak's position (x, y), or None (all windows centred on their peak);
+    ``s2_start``: (K,) first guess of s^2 (default 1.5^2).
     Returns offsets (2, K) of the centre from the peak, NaN where the weighted
     sum is not positive.
     """
-    k, n = both.shape[1], both.shape[2]
+    k, n = g.shape[0], g.shape[1]
     u, basis, _ = _window_constants(n)
+    prof = np.empty((2, k, n))
     # Window coordinates u: the weight's centre starts on the peak, -shift, and
     # is kept within +-half/2 of the peak.
     lo, hi = -0.5 * half, 0.5 * half
@@ -402,7 +402,8 @@ def _gaussian_centroid(
         # Separable weight: the column profile weighted by the row weights and vice
         # versa, as stacked vector-matrix products (numpy's own small-matrix loop,
         # no threaded BLAS call per window).
-        prof = np.matmul(w[::-1, :, None, :], both)[:, :, 0, :] * w
+        np.multiply(np.matmul(w[-1][:, None, :], g)[:, 0, :], w[0], out=prof[0])
+        np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[-1], out=prof[1])
         mom = np.matmul(prof, basis)  # (2, K, 3): sum, first, second moment
         total = mom[:, :, :1]
         mean = mom[:, :, 1:] / total  # (2, K, 2): first and second moment per unit weight
@@ -678,13 +679,7 @@ class SpotDetector:
         k = win.shape[0]
         local = _border_background(win, bg.at_points(pos) if level is None else level, bg.sigma)
         local3 = local[:, None, None]
-        if p.centroid == "gaussian":
-            # The windows and their transposes, for the centroid's stacked products.
-            both = np.empty((2, *win.shape))
-            g = np.subtract(win, local3, out=both[0])
-            np.subtract(win.transpose(0, 2, 1), local3, out=both[1])
-        else:
-            g = np.subtract(win, local3, dtype=np.float64)
+        g = np.subtract(win, local3, dtype=np.float64)
         if shift is None:
             peak_raw = win[:, half, half]
             peak = g[:, half, half]
@@ -699,7 +694,7 @@ class SpotDetector:
             n_half = np.add.reduce(
                 (g > 0.5 * peak[:, None, None]).reshape(k, -1), axis=1, dtype=np.float64
             )
-            off = _gaussian_centroid(both, shift, p.psf_sigma, half, s2_start=n_half / 4.355)
+            off = _gaussian_centroid(g, shift, p.psf_sigma, half, s2_start=n_half / 4.355)
         else:
             u = _window_constants(2 * half + 1)[0]
             ox = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[0][:, None]

@@ -37,12 +37,12 @@ covariance describes it (benchmarks/triangulation_accuracy.py measures both).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse
 
 from .camera import CameraBank
 from .config import param
@@ -246,22 +246,21 @@ def triangulate_dlt(
 def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """Sum the rows of ``values`` (L, ...) into ``n`` bins by ``index`` (L,).
 
-    One sparse (n x L) indicator-matrix product for all columns at once: several
-    times faster than a ``np.bincount`` per column, and no Python loop over points.
+    One ``np.bincount`` over all columns at once (bin ``n * column + index``):
+    no Python loop over points or columns, no sparse-matrix construction (which
+    cost more than the sums at a frame set's few dozen sightings), and the same
+    sums in the same order as the indicator-matrix product it replaces.
     """
     L = index.shape[0]
-    flat = values.reshape(L, int(np.prod(values.shape[1:], dtype=np.int64)))
-    if n * L <= _DENSE_SEGMENTS:
-        # Small batches (a frame set's few groups): a dense 0/1 matrix product costs
-        # less than building the sparse matrix.
-        onehot = (index == np.arange(n)[:, None]).astype(np.float64)
-        return (onehot @ flat).reshape((n,) + values.shape[1:])
-    S = scipy.sparse.csc_matrix((np.ones(L), index, np.arange(L + 1)), shape=(n, L))
-    return np.asarray(S @ flat).reshape((n,) + values.shape[1:])
-
-
-# Largest n * L for which _segment_sum uses a dense indicator matrix.
-_DENSE_SEGMENTS = 1 << 16
+    tail = values.shape[1:]
+    k = math.prod(tail)
+    if L == 0:
+        return np.zeros((n,) + tail)
+    # (k, L) layout: the callers' column arrays are usually that already (a transposed view).
+    cols = values.reshape(L, k).T
+    bins = (index[None, :] + n * np.arange(k)[:, None]).reshape(-1)
+    out = np.bincount(bins, cols.reshape(-1), minlength=n * k)
+    return out.reshape(k, n).T.reshape((n,) + tail)
 
 
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))

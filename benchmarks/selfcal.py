@@ -102,7 +102,7 @@ def main() -> int:
     args = ap.parse_args()
 
     cams = rig(args.seed)
-    # ~160 adjusted sightings per second of flight for this rig (measured: 60 s -> 9,500)
+    # ~160 adjusted sightings per second of flight for this rig (measured: 127 s -> 20,600)
     duration = args.observations / 158.0
     frames, offset, rate, fps = flight(cams, duration, args.seed)
     n_det = sum(len(f) for f in frames)
@@ -142,7 +142,7 @@ def main() -> int:
     ba = sum(r["seconds"] for r in final)
     n_obs = max(r["n_sightings"] for r in final)
     n_par = max(r["n_parameters"] for r in final)
-    print(f"\nstages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in res.stats["stages_s"].items()))
+    print("\nstages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in res.stats["stages_s"].items()))
     print(f"bundle adjustment of {len(names)} cameras x {n_obs} sightings ({n_par} parameters), "
           f"{len(final)} rounds: {ba:.2f} s = {ba / TARGET_S:.3f} of the {TARGET_S:.0f} s target")  # fmt: skip
     print(f"whole self-calibration {total:.2f} s = {total / TARGET_S:.3f} of {TARGET_S:.0f} s")

@@ -142,3 +142,10 @@ def test_a_refused_tcp_connection_fails_at_once_with_one_line(tracks_csv, fast_c
     err = capsys.readouterr().err.strip().splitlines()
     assert not any("WARNING" in line for line in err)
     assert err[-1].startswith(f"uav-camera-array: --connection: cannot open tcp:127.0.0.1:{port}")
+
+
+def test_an_absent_track_is_refused_before_the_link_opens(tracks_csv, fast_config, capsys):
+    """--track is checked against the file first: the reason is the track, whatever the link."""
+    args = ["uplink", str(tracks_csv), "--connection", "/dev/nonexistent-tty", "--track", "3"]
+    assert main([*args, "--config", str(fast_config)]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].endswith("track 3 has no rows")

@@ -74,14 +74,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _choose_track(path: Path) -> tuple[int, int]:
+def _choose_track(path: Path, track: int | None) -> tuple[int, int]:
+    """``(track, rows)``: the given track or the one with most rows, and its row count.
+
+    Raises :class:`UplinkCommandError` if the file has no rows or none of ``track``
+    (before any link is opened), or what :func:`csvio.read_tracks` raises.
+    """
     counts: Counter[int] = Counter()
     for tracks in csvio.read_tracks(path):
         counts.update(t.track_id for t in tracks.tracks)
     if not counts:
         raise UplinkCommandError(f"{path}: no track rows")
-    track, n = counts.most_common(1)[0]
-    return track, n
+    if track is None:
+        return counts.most_common(1)[0]
+    if counts[track] == 0:
+        raise UplinkCommandError(f"{path}: track {track} has no rows")
+    return track, counts[track]
 
 
 def _node_parameters(paths: list[Path]) -> dict[str, Any]:
@@ -119,11 +127,8 @@ def run(args: argparse.Namespace) -> int:
     source = ", ".join(map(str, paths)) if paths else NODE_NAME
     settings = config.from_parameters(UplinkParams, params, source)
 
-    if args.track is None:
-        track, rows = _choose_track(args.tracks)
-        print(f"uplink: sending track {track} ({rows} rows) from {args.tracks}", file=sys.stderr)
-    else:
-        track = args.track
+    track, rows = _choose_track(args.tracks, args.track)
+    print(f"uplink: sending track {track} ({rows} rows) from {args.tracks}", file=sys.stderr)
 
     uplink = Uplink(settings)
     # The ROS node retries a connection that will not open; a bench replay fails at
@@ -144,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
             while time.monotonic() < deadline and not uplink.link.alive():
                 uplink.poll()
                 time.sleep(0.01)
-        _stream(uplink, args.tracks, track, args.speed)
+        _stream(uplink, args.tracks, track, args.speed, rows)
         status = uplink.status()
     finally:
         uplink.close()
@@ -162,11 +167,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stream(uplink: Uplink, path: Path, track: int, speed: float) -> None:
+def _stream(uplink: Uplink, path: Path, track: int, speed: float, rows: int) -> None:
     start_wall = time.time()
     start_mono = time.monotonic()
     first: float | None = None
-    with Progress("uplink", unit="estimates") as progress:
+    with Progress("uplink", total=rows, unit="estimates") as progress:
         for tracks in csvio.read_tracks(path):
             chosen = [t for t in tracks.tracks if t.track_id == track]
             if not chosen:

@@ -518,6 +518,8 @@ class Associator:
                 np.zeros((0, 0, 2)),
                 np.zeros((0, 3)),
                 np.zeros(0),
+                np.zeros((3, 1)),
+                np.zeros((1, 0), np.int64),
             )
         # All cameras' detections undistorted in one call (camera.CameraBank), then
         # scattered into the zero-padded per-camera slots, in camera order.
@@ -539,7 +541,9 @@ class Associator:
         UV = np.zeros((present.size, nmax, 2))
         R[slot, pos] = rays
         UV[slot, pos] = uv
-        return _Views(present, count, R, UV, self.centers[present], self.focal[present])
+        return _Views(
+            present, count, R, UV, self.centers[present], self.focal[present], *_flat_rays(R)
+        )
 
     def _pair_seeds(self, v: _Views) -> np.ndarray:
         """Gated Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b)."""
@@ -661,11 +665,13 @@ class Associator:
         """Nearest detection to each point's reprojection in every camera: (index, error px), (S, n)."""
         V = X[None, :, :] - v.centers[:, None, :]  # (n, S, 3)
         r = np.sqrt(np.einsum("nsk,nsk->ns", V, V))
-        U = V / np.where(r > 0, r, 1.0)[..., None]
-        cos = U @ np.transpose(v.rays, (0, 2, 1))  # (n, S, N); padding rays give 0
-        best = np.argmax(cos, axis=2)
-        N = cos.shape[2]
-        bc = cos.reshape(-1)[np.arange(best.size) * N + best.reshape(-1)].reshape(best.shape)
+        # Dot products with the unnormalised V: the best ray per (camera, seed) is the
+        # same, and only the best ones are divided by the range.
+        dots = V @ np.transpose(v.rays, (0, 2, 1))  # (n, S, N); padding rays give 0
+        best = np.argmax(dots, axis=2)
+        N = dots.shape[2]
+        bc = dots.reshape(-1)[np.arange(best.size) * N + best.reshape(-1)].reshape(best.shape)
+        bc /= np.where(r > 0, r, 1.0)
         err = v.focal[:, None] * np.sqrt(np.maximum(1.0 - bc**2, 0.0))
         err[bc <= 0] = np.inf
         return best.T, err.T
@@ -673,10 +679,12 @@ class Associator:
     def _solve(self, v: _Views, views: np.ndarray) -> np.ndarray:
         """Least-squares intersection of each group's rays: ``sum (I - d d^T) X = sum (I - d d^T) C``."""
         m = views >= 0  # (S, n)
-        d = v.rays[np.arange(v.n)[None, :], np.where(m, views, 0)] * m[..., None]  # (S, n, 3)
+        # Each view's ray component by component, (S, n) each; missing views get the
+        # zero ray past the end of the flat table.
+        flat = np.where(m, views + v.row_start, v.rays_t.shape[1] - 1)
+        d0, d1, d2 = v.rays_t[0][flat], v.rays_t[1][flat], v.rays_t[2][flat]
         # The six entries of the symmetric A and the adjugate solve, elementwise over
         # the seeds: far cheaper than batched 3x3 matmuls and LAPACK on ~100 tiny systems.
-        d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
         k = m.sum(axis=1).astype(np.float64)
         a00 = k - (d0 * d0).sum(axis=1)
         a11 = k - (d1 * d1).sum(axis=1)
@@ -686,22 +694,22 @@ class Associator:
         a12 = -(d1 * d2).sum(axis=1)
         C = v.centers
         dc = d0 * C[:, 0] + d1 * C[:, 1] + d2 * C[:, 2]  # (S, n)
-        mf = m.astype(np.float64)
-        b0 = mf @ C[:, 0] - (d0 * dc).sum(axis=1)
-        b1 = mf @ C[:, 1] - (d1 * dc).sum(axis=1)
-        b2 = mf @ C[:, 2] - (d2 * dc).sum(axis=1)
+        mc = m.astype(np.float64) @ C  # (S, 3) sum of the views' centres
+        b0 = mc[:, 0] - (d0 * dc).sum(axis=1)
+        b1 = mc[:, 1] - (d1 * dc).sum(axis=1)
+        b2 = mc[:, 2] - (d2 * dc).sum(axis=1)
         c00 = a11 * a22 - a12 * a12
         c01 = a02 * a12 - a01 * a22
         c02 = a01 * a12 - a02 * a11
         det = a00 * c00 + a01 * c01 + a02 * c02
         good = det > 1e-9
-        X = np.full((views.shape[0], 3), np.nan)
-        if good.any():
-            inv = 1.0 / np.where(good, det, 1.0)
-            x0 = (c00 * b0 + c01 * b1 + c02 * b2) * inv
-            x1 = (c01 * b0 + (a00 * a22 - a02 * a02) * b1 + (a01 * a02 - a00 * a12) * b2) * inv
-            x2 = (c02 * b0 + (a01 * a02 - a00 * a12) * b1 + (a00 * a11 - a01 * a01) * b2) * inv
-            X[good] = np.stack([x0, x1, x2], axis=1)[good]
+        inv = 1.0 / np.where(good, det, 1.0)
+        c12 = a01 * a02 - a00 * a12
+        X = np.empty((views.shape[0], 3))
+        X[:, 0] = (c00 * b0 + c01 * b1 + c02 * b2) * inv
+        X[:, 1] = (c01 * b0 + (a00 * a22 - a02 * a02) * b1 + c12 * b2) * inv
+        X[:, 2] = (c02 * b0 + c12 * b1 + (a00 * a11 - a01 * a01) * b2) * inv
+        X[~good] = np.nan
         return X
 
     def _grow(self, v: _Views, X: np.ndarray, force: np.ndarray, preds: np.ndarray):
@@ -794,10 +802,20 @@ class _Views:
     uv: np.ndarray  # (n, N, 2) raw pixels
     centers: np.ndarray  # (n, 3)
     focal: np.ndarray  # (n,)
+    rays_t: np.ndarray  # (3, n * N + 1) the rays' components, flat, a zero ray last
+    row_start: np.ndarray  # (1, n) where each slot's rays start in rays_t (N apart)
 
     @property
     def n(self) -> int:
         return int(self.cams.shape[0])
+
+
+def _flat_rays(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_Views.rays_t`` and ``row_start`` of zero-padded rays (n, N, 3)."""
+    n, N = R.shape[0], R.shape[1]
+    flat = np.zeros((3, n * N + 1))
+    flat[:, : n * N] = R.reshape(n * N, 3).T
+    return flat, np.arange(n, dtype=np.int64)[None, :] * N
 
 
 def _unique_rows(a: np.ndarray, index: bool = False) -> np.ndarray:

@@ -159,6 +159,7 @@ class Background:
                 np.array([0, 1, nx, nx + 1]),
             ),
         )
+        object.__setattr__(self, "_tables", {})
 
     def _padded(self) -> np.ndarray:
         return self._grid  # type: ignore[attr-defined]
@@ -180,20 +181,49 @@ class Background:
         """Background level at pixel positions: bilinear between tile centres, linear beyond."""
         return self.at_points(np.stack([np.asarray(x), np.asarray(y)]))
 
-    def at_points(self, xy: np.ndarray) -> np.ndarray:
-        """:meth:`at` for positions ``xy`` (2, K): x row and y row."""
+    def at_points(self, xy: np.ndarray, shape: tuple[int, int] | None = None) -> np.ndarray:
+        """:meth:`at` for positions ``xy`` (2, K): x row and y row.
+
+        With ``shape`` (h, w), positions must be pixels of such a frame
+        (0 <= x < w, 0 <= y < h): the interpolation weights then come from
+        per-column and per-row tables built once per frame size (the same
+        numbers, fewer calls on a handful of points).
+        """
         flat, f_max, i_max, corners = self._lookup  # type: ignore[attr-defined]
-        # Both axes at once, the four tile centres around each point in one
-        # gather and the two interpolation steps as sums over pairs.
-        f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), f_max)
-        i0 = np.minimum(f.astype(np.int64), i_max)
-        k = f.shape[1]
-        wt = np.empty((2, k, 2))
-        np.subtract(f, i0, out=wt[:, :, 1])
-        np.subtract(1.0, wt[:, :, 1], out=wt[:, :, 0])
-        q = flat.take((i0[1] * corners[2] + i0[0])[:, None] + corners).reshape(k, 2, 2)
-        top_bottom = np.add.reduce(q * wt[0][:, None, :], axis=2)
-        return np.add.reduce(top_bottom * wt[1], axis=1)
+        k = xy.shape[1]
+        if shape is not None:
+            col, wt_x, row, wt_y = self._axis_tables(shape)
+            q = flat.take((col.take(xy[0]) + row.take(xy[1]))[:, None] + corners)
+            wx, wy = wt_x.take(xy[0], axis=0), wt_y.take(xy[1], axis=0)
+        else:
+            # Both axes at once and the four tile centres around each point in one gather.
+            f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), f_max)
+            i0 = np.minimum(f.astype(np.int64), i_max)
+            wt = np.empty((2, k, 2))
+            np.subtract(f, i0, out=wt[:, :, 1])
+            np.subtract(1.0, wt[:, :, 1], out=wt[:, :, 0])
+            q = flat.take((i0[1] * corners[2] + i0[0])[:, None] + corners)
+            wx, wy = wt
+        # The two interpolation steps as sums over pairs.
+        top_bottom = np.add.reduce(q.reshape(k, 2, 2) * wx[:, None, :], axis=2)
+        return np.add.reduce(top_bottom * wy, axis=1)
+
+    def _axis_tables(self, shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
+        """Per column of a frame ``shape``: flat grid index and weights (1 - w, w); then per row."""
+        tables = self._tables  # type: ignore[attr-defined]
+        if shape not in tables:
+            _, f_max, i_max, corners = self._lookup  # type: ignore[attr-defined]
+            out: list[np.ndarray] = []
+            for axis, stride in ((0, 1), (1, int(corners[2]))):
+                f = (np.arange(shape[1 - axis]) + 0.5) / self.tile + 0.5
+                f = np.minimum(np.maximum(f, 0.0), f_max[axis, 0])
+                i0 = np.minimum(f.astype(np.int64), i_max[axis, 0])
+                wt = np.empty((f.size, 2))
+                wt[:, 1] = f - i0
+                wt[:, 0] = 1.0 - wt[:, 1]
+                out += [i0 * stride, wt]
+            tables[shape] = tuple(out)
+        return tables[shape]
 
     def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:
         """Per-pixel level + k sigma as :meth:`at` gives it (float32, ``shape``)."""
@@ -344,10 +374,11 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
     k, n = win.shape[0], win.shape[1]
     ring = win.reshape(k, -1).take(_window_constants(n)[2], axis=1)
     keep = ring < (level + _CLIP * sigma)[:, None]
-    # Integer sums in float64 are exact: the same mean as on float windows.
-    cnt = np.add.reduce(keep, axis=1, dtype=np.float64)
-    total = np.add.reduce(ring * keep, axis=1, dtype=np.float64)
-    return np.where(cnt > 0, total / np.maximum(cnt, 1.0), level)
+    # Integer counts and sums (exact), then one division: the same mean as on
+    # float windows, without float casting loops.
+    cnt = np.add.reduce(keep.view(np.uint8), axis=1, dtype=np.uint32)
+    total = np.add.reduce(ring * keep, axis=1, dtype=np.uint32)
+    return np.divide(total, cnt, out=level.astype(np.float64), where=cnt > 0)
 
 
 def _gaussian_centroid(
@@ -617,13 +648,14 @@ class SpotDetector:
             )
         corner = np.minimum(np.maximum(np.rint(pred.T).astype(np.int64) - r, half), corner_max)
         search = _patches(img, ns)[corner[1], corner[0]].reshape(k, -1)  # (K, ns^2)
-        at = search.argmax(axis=1)
-        peak = search[np.arange(k), at]
-        iy, ix = np.divmod(at, ns)
-        corner[0] += ix
-        corner[1] += iy
-        pos = corner  # (2, K): the peaks
-        level = bg.at_points(pos)
+        iy, ix = np.divmod(search.argmax(axis=1), ns)
+        corner[0] += ix - half
+        corner[1] += iy - half
+        # The centroid windows (corner: their top-left), centred on the peaks.
+        win = _patches(img, 2 * half + 1)[corner[1], corner[0]]
+        peak = win[:, half, half]
+        pos = corner + half  # (2, K): the peaks
+        level = bg.at_points(pos, (h, w))
         thr = (
             np.full(k, float(p.threshold))
             if p.threshold > 0
@@ -644,10 +676,8 @@ class SpotDetector:
                 order = np.argsort(key, kind="stable")
                 keep = np.ones(k, bool)
                 keep[order[1:]] = key[order[1:]] != key[order[:-1]]
-                pos, area, level = pos[:, keep], area[keep], level[keep]
+                pos, area, level, win = pos[:, keep], area[keep], level[keep], win[keep]
                 k = pos.shape[1]
-        corner = pos - half
-        win = _patches(img, 2 * half + 1)[corner[1], corner[0]]
         found = self._refine_windows(win, None, pos, area, bg, level)
         return found, len(found) < k
 
@@ -692,7 +722,9 @@ class SpotDetector:
             # Start the weight width at the spot's: pixels above half maximum
             # cover pi * 2 ln 2 * s^2 of a Gaussian spot.
             n_half = np.add.reduce(
-                (g > 0.5 * peak[:, None, None]).reshape(k, -1), axis=1, dtype=np.float64
+                (g > 0.5 * peak[:, None, None]).reshape(k, -1).view(np.uint8),
+                axis=1,
+                dtype=np.uint16,
             )
             off = _gaussian_centroid(g, shift, p.psf_sigma, half, s2_start=n_half / 4.355)
         else:

@@ -16,8 +16,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     sub = parser.add_subparsers(dest="calibrate_command", metavar="STEP", required=True)
     for name in SUBCOMMANDS:
-        try:
-            importlib.import_module(f"{__package__}.calibrate_{name}").register(sub)
-        except ModuleNotFoundError as exc:  # DEVONLY: while commands are being written
-            if exc.name != f"{__package__}.calibrate_{name}":
-                raise
+        importlib.import_module(f"{__package__}.calibrate_{name}").register(sub)

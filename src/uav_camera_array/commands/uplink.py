@@ -7,7 +7,9 @@ sent (the recording's time line shifted to now, divided by ``--speed``), so
 the autopilot sees a live sensor; at ``--speed X`` velocities (and their
 variances) are scaled by X so position and velocity stay consistent. The
 uplink settings come from node ``mavlink_uplink`` in ``--config`` (default: the
-package's ``config/``); ``--connection`` overrides ``link.connection``.
+package's ``config/``); ``--connection`` overrides ``link.connection``. Unlike the
+ROS node, which keeps retrying, the command exits 2 at once if the connection
+cannot be opened (no serial device, TCP refused).
 """
 
 from __future__ import annotations

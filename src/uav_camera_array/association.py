@@ -552,7 +552,12 @@ class Associator:
         if ia.size == 0:
             return np.zeros((0, 4), np.int64)
         t = v.centers[ib] - v.centers[ia]  # (Q, 3) baselines
-        Ra, Rb = v.rays[ia], v.rays[ib]  # (Q, N, 3)
+        Ra, Rb = v.rays[ia], v.rays[ib]  # (Q, N, 3) copies
+        # Padding rays (zero) would have a zero triple product and pass any gate: as
+        # NaN they fail every comparison below.
+        slots = np.arange(v.rays.shape[1])
+        Ra[slots[None, :] >= v.count[ia][:, None]] = np.nan
+        Rb[slots[None, :] >= v.count[ib][:, None]] = np.nan
         na = _cross(t[:, None, :], Ra)
         nb = _cross(t[:, None, :], Rb)
         triple = na @ np.transpose(Rb, (0, 2, 1))  # (Q, N, N) t . (a x b)
@@ -560,30 +565,36 @@ class Associator:
         la = np.sqrt(np.einsum("qnk,qnk->qn", na, na))
         lb = np.sqrt(np.einsum("qnk,qnk->qn", nb, nb))
         # Eq. 5 on the viewing sphere (epipolar_cost_sphere); sin = angle to 1e-5
-        # relative within any usable gate, so the arcsine is left out here. Padding
-        # rays (zero) get unit norms so no NaN is made; they are masked below.
+        # relative within any usable gate, so the arcsine is left out here.
         wa = v.focal[ib][:, None] / np.where(la > 0, la, 1.0)
         wb = v.focal[ia][:, None] / np.where(lb > 0, lb, 1.0)
-        # Padding rays (zero) have a zero triple product: a NaN weight keeps them out
-        # of the gate (cheaper than masking the gated candidates afterwards).
-        slots = np.arange(v.rays.shape[1])
-        wa[slots[None, :] >= v.count[ia][:, None]] = np.nan
-        wb[slots[None, :] >= v.count[ib][:, None]] = np.nan
-        cost = np.multiply(triple, wa[:, :, None] + wb[:, None, :], out=triple)
+        gate = p.epipolar_gate_px
+        N = triple.shape[2]
         if p.epipolar_metric == "image":
-            cost = self._image_cost(v, ia, ib, cost.shape)
-        flat = np.flatnonzero(cost <= p.epipolar_gate_px)  # cheaper than a 3-D nonzero
-        if flat.size == 0:
-            return np.zeros((0, 4), np.int64)
-        N = cost.shape[2]
+            cost = self._image_cost(v, ia, ib, triple.shape)
+            flat = np.flatnonzero(cost <= gate)
+        else:
+            # The cost triple (wa_i + wb_j) is within the gate only where triple is
+            # within gate / (min wa + min wb) of its pair: that one comparison over
+            # the (Q, N, N) products picks the few candidates whose cost is formed
+            # (loosened by 1e-9 so that rounding cannot lose one).
+            bound = gate / (wa.min(axis=1) + wb.min(axis=1)) * (1.0 + 1e-9)
+            flat = np.flatnonzero(triple <= bound[:, None, None])
         q, ij = np.divmod(flat, N * N)
         i, j = np.divmod(ij, N)
-        front = self._in_front(v, ia[q], ib[q], v.rays[ia[q], i], v.rays[ib[q], j])
-        q, i, j = q[front], i[front], j[front]
+        if p.epipolar_metric == "image":
+            c = cost[q, i, j]
+        else:
+            c = triple[q, i, j] * (wa[q, i] + wb[q, j])
+        ok = c <= gate
+        q, i, j, c = q[ok], i[ok], j[ok], c[ok]
         if q.size == 0:
             return np.zeros((0, 4), np.int64)
-        c = cost[q, i, j]
-        keep = _hungarian_by_pair(q, i, j, c, p.epipolar_gate_px)
+        front = self._in_front(v, ia[q], ib[q], v.rays[ia[q], i], v.rays[ib[q], j])
+        q, i, j, c = q[front], i[front], j[front], c[front]
+        if q.size == 0:
+            return np.zeros((0, 4), np.int64)
+        keep = _hungarian_by_pair(q, i, j, c, gate)
         q, i, j = q[keep], i[keep], j[keep]
         return np.stack([ia[q], i, ib[q], j], axis=1).astype(np.int64)
 
@@ -847,6 +858,15 @@ def _closest_approach(Ca, da, Cb, db) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return (cos * e - d) / denom, (e - cos * d) / denom, cos
 
 
+def _dense_rank(keys: np.ndarray, size: int) -> tuple[np.ndarray, int]:
+    """``np.unique(keys, return_inverse=True)``'s inverse and the count of distinct keys,
+    for keys in ``[0, size)``, by a lookup table (no sort)."""
+    seen = np.zeros(size, bool)
+    seen[keys] = True
+    rank = np.cumsum(seen) - 1
+    return rank[keys], int(rank[-1]) + 1 if size else 0
+
+
 def _hungarian_by_pair(
     q: np.ndarray, i: np.ndarray, j: np.ndarray, cost: np.ndarray, gate: float
 ) -> np.ndarray:
@@ -870,13 +890,13 @@ def _hungarian_by_pair(
     if sel.size == 0:
         return keep
     # Uncontested candidates are 1x1 problems of their own: only the contested go in.
-    rows, ri = np.unique(rkey[sel], return_inverse=True)
-    cols, ci = np.unique(ckey[sel], return_inverse=True)
+    ri, nr = _dense_rank(rkey[sel], size)
+    ci, nc = _dense_rank(ckey[sel], size)
     big = gate * 1e3 + 1.0
-    m = np.full((rows.size, cols.size), big)
+    m = np.full((nr, nc), big)
     m[ri, ci] = cost[sel]
     r, c = linear_sum_assignment(m)
-    chosen = np.zeros((rows.size, cols.size), bool)
+    chosen = np.zeros((nr, nc), bool)
     chosen[r, c] = m[r, c] < big
     keep[sel] = chosen[ri, ci]
     return keep

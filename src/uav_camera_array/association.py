@@ -488,10 +488,10 @@ class Associator:
             a[first] for a in (views, n_views, rms, predicted, need)
         )
         self.stats.candidates = int(views.shape[0])
-        groups = self._select(view, views, n_views, rms, predicted, need)
-        self.stats.groups = len(groups)
-        self.stats.predicted = int(sum(pr for _, pr in groups))
-        return self._observations(frameset.stamp, view, [g for g, _ in groups])
+        group, slot, det, pred = self._select(view, views, n_views, rms, predicted, need)
+        self.stats.groups = len(pred)
+        self.stats.predicted = int(sum(pred))
+        return self._observations(frameset.stamp, view, group, slot, det)
 
     # ------------------------------------------------------------------ steps
 
@@ -770,37 +770,48 @@ class Associator:
             ok &= d.min(axis=1) <= p.max_range
         return ok
 
-    def _select(
-        self, v: _Views, views, n_views, rms, predicted, need
-    ) -> list[tuple[np.ndarray, bool]]:
+    def _select(self, v: _Views, views, n_views, rms, predicted, need):
         """Greedy choice: most views, then predicted, then smallest error; a detection serves one group.
 
         A group that shares detections with a better one keeps its other views if
         it still has enough of them (two UAVs merged into one blob in one camera).
+        Returns, per chosen sighting, its group, slot and detection index (groups
+        in choice order, slots ascending within a group), and each group's
+        predicted flag. A plain Python loop over a few candidates of at most 16
+        views: cheaper than NumPy calls on rows that short.
         """
         order = np.lexsort((rms, ~predicted, -n_views))
-        offsets = np.concatenate([[0], np.cumsum(v.count)])
-        gid = np.where(views >= 0, views + offsets[:-1][None, :], -1)
-        used = np.zeros(int(offsets[-1]) + 1, bool)
-        groups: list[tuple[np.ndarray, bool]] = []
-        for k in order:
-            g = gid[k]
-            m = g >= 0
-            taken = used[np.where(m, g, -1)] & m
-            if taken.any():
-                m &= ~taken
-                if int(m.sum()) < need[k]:
-                    continue
-            used[g[m]] = True
-            groups.append((np.stack([np.flatnonzero(m), views[k, m]], axis=1), bool(predicted[k])))
-        return groups
+        offsets = (np.cumsum(v.count) - v.count).tolist()
+        used: set[int] = set()
+        out_g: list[int] = []
+        out_s: list[int] = []
+        out_d: list[int] = []
+        out_pred: list[bool] = []
+        for row, nd, pr in zip(
+            views[order].tolist(), need[order].tolist(), predicted[order].tolist()
+        ):
+            members = [(s, d) for s, d in enumerate(row) if d >= 0]
+            free = [(s, d) for s, d in members if offsets[s] + d not in used]
+            if len(free) < len(members) and len(free) < nd:
+                continue
+            g = len(out_pred)
+            for s, d in free:
+                used.add(offsets[s] + d)
+                out_g.append(g)
+                out_s.append(s)
+                out_d.append(d)
+            out_pred.append(bool(pr))
+        return (
+            np.array(out_g, np.int64),
+            np.array(out_s, np.int64),
+            np.array(out_d, np.int64),
+            out_pred,
+        )
 
-    def _observations(self, stamp: float, v: _Views, groups: list[np.ndarray]) -> Observations:
-        if not groups:
+    def _observations(self, stamp: float, v: _Views, group, slot, det) -> Observations:
+        if group.size == 0:
             return Observations.empty(stamp)
-        g = np.concatenate([np.full(len(x), k) for k, x in enumerate(groups)])
-        rows = np.concatenate(groups)
-        return Observations(stamp, g, v.cams[rows[:, 0]], v.uv[rows[:, 0], rows[:, 1]])
+        return Observations(stamp, group, v.cams[slot], v.uv[slot, det])
 
 
 @dataclass(frozen=True)
@@ -831,7 +842,18 @@ def _flat_rays(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _unique_rows(a: np.ndarray, index: bool = False) -> np.ndarray:
     """The distinct rows of an int array (or, with ``index``, where they first occur)."""
-    key = np.ascontiguousarray(a).view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+    lo, hi = (int(a.min()), int(a.max())) if a.size else (0, 0)
+    base = hi - lo + 1
+    if a.shape[1] * math.log2(max(base, 2)) < 62:
+        # Rows as one integer each (digits in base ``base``): sorting int64 keys is
+        # several times faster than sorting raw row bytes. (The distinct rows then
+        # come in another order; no caller depends on it.)
+        digits = (a - lo).astype(np.int64)
+        key = digits @ (base ** np.arange(a.shape[1], dtype=np.int64))
+    else:
+        key = (
+            np.ascontiguousarray(a).view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+        )
     _, first = np.unique(key, return_index=True)
     return first if index else a[first]
 

@@ -381,6 +381,11 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
     return np.divide(total, cnt, out=level.astype(np.float64), where=cnt > 0)
 
 
+# 0-d arrays of the centroid iteration's constants: p^2 floor, p^2 / sw^2 ceiling,
+# s^2 floor, and 0.5, 1, -0.5 (a 0-d array operand is cheaper than a Python float).
+_CENTROID_CONSTANTS = tuple(np.array(v) for v in (0.05, 0.9, 0.16, 0.5, 1.0, -0.5))
+
+
 def _gaussian_centroid(
     g: np.ndarray,
     shift: np.ndarray | None,
@@ -407,51 +412,57 @@ def _gaussian_centroid(
     """
     k, n = g.shape[0], g.shape[1]
     u, basis, _ = _window_constants(n)
+    u2 = u * u
     prof = np.empty((2, k, n))
+    # The per-window state is kept as (2, K) arrays, x row and y row, and the
+    # constants as 0-d arrays: on arrays this small, a broadcast or a Python
+    # scalar operand costs more than the arithmetic.
     # Window coordinates u: the weight's centre starts on the peak, -shift, and
     # is kept within +-half/2 of the peak.
-    lo, hi = -0.5 * half, 0.5 * half
+    lo, hi = np.array(-0.5 * half), np.array(0.5 * half)
     if shift is None:
         c = None  # 0: the first weight is the same along both axes
     else:
-        c = (-shift).astype(np.float64)[:, :, None]
+        c = (-shift).astype(np.float64)
         lo, hi = lo + c, hi + c
     fixed = psf_sigma > 0
     s_max2 = max(half / 2.5, 0.8) ** 2
+    sw2 = np.empty((2, k))
     if fixed:
-        sw2 = np.full((k, 1), psf_sigma**2)
+        sw2[:] = psf_sigma**2
     elif s2_start is not None:
-        sw2 = np.minimum(np.maximum(s2_start, 0.36), s_max2).reshape(k, 1)
+        sw2[:] = np.minimum(np.maximum(s2_start, 0.36), s_max2)
     else:
-        sw2 = np.full((k, 1), min(2.25, s_max2))
+        sw2[:] = min(2.25, s_max2)
+    s2_max = np.array(s_max2)
+    p2_min, p2_frac, s2_min, half_, one, neg_half = _CENTROID_CONSTANTS
     for _ in range(iterations):
+        inv = neg_half / sw2
         if c is None:
-            w = np.exp(u * u * (-0.5 / sw2))[None]  # (1, K, n): both axes
+            w = np.exp(u2 * inv[0][:, None])[None]  # (1, K, n): both axes
         else:
-            d = u - c
-            w = np.exp(d * d * (-0.5 / sw2))  # (2, K, n): column and row weights
+            d = u - c[:, :, None]
+            w = np.exp(d * d * inv[:, :, None])  # (2, K, n): column and row weights
         # Separable weight: the column profile weighted by the row weights and vice
         # versa, as stacked vector-matrix products (numpy's own small-matrix loop,
         # no threaded BLAS call per window).
         np.multiply(np.matmul(w[-1][:, None, :], g)[:, 0, :], w[0], out=prof[0])
         np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[-1], out=prof[1])
-        mom = np.matmul(prof, basis)  # (2, K, 3): sum, first, second moment
-        total = mom[:, :, :1]
-        mean = mom[:, :, 1:] / total  # (2, K, 2): first and second moment per unit weight
-        m = mean[:, :, :1]
+        total, first, second = np.matmul(prof, basis).transpose(2, 0, 1)  # (2, K) each
+        m = first / total
         if fixed:
             s2 = sw2
         else:
-            p2 = mean[:, :, 1:] - m * m
-            p2 = (p2[0] + p2[1]) * 0.5
-            p2 = np.minimum(np.maximum(p2, 0.05), 0.9 * sw2)
-            s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), 0.16), s_max2)
-        step = (1.0 + s2 / sw2) * (m if c is None else m - c)
+            p2 = second / total - m * m
+            p2 = (p2 + p2[::-1]) * half_  # the mean of both axes, in both rows
+            p2 = np.minimum(np.maximum(p2, p2_min), p2_frac * sw2)
+            s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), s2_min), s2_max)
+        step = (one + s2 / sw2) * (m if c is None else m - c)
         c = np.minimum(np.maximum(step if c is None else c + step, lo), hi)
         sw2 = s2
-    off = c[:, :, 0] if shift is None else c[:, :, 0] + shift
-    good = np.minimum.reduce(total[:, :, 0], axis=0) > 0
-    if not good.all():
+    off = c if shift is None else c + shift
+    good = np.minimum.reduce(total, axis=0) > 0
+    if np.count_nonzero(good) < k:
         off[:, ~good] = np.nan
     return off
 

@@ -496,7 +496,8 @@ class Associator:
     # ------------------------------------------------------------------ steps
 
     def _rays(self, frameset: FrameSet) -> _Views:
-        cams, uvs = [], []
+        found = []
+        cap = self.params.max_detections
         for name, frame in frameset.frames.items():
             i = self.index.get(name)
             if i is None:
@@ -504,13 +505,13 @@ class Associator:
                     f"associator: unknown camera {name!r} (configured: {', '.join(self.index)})"
                 )
             det = frame.detections
-            if len(det) == 0:
+            n = len(det)
+            if n == 0:
                 continue
-            if len(det) > self.params.max_detections:
-                det = det.select(np.argsort(-det.area, kind="stable")[: self.params.max_detections])
-            cams.append(i)
-            uvs.append(det.uv)
-        if not cams:
+            if n > cap:
+                det = det.select(np.argsort(-det.area, kind="stable")[:cap])
+            found.append((i, det.uv))
+        if not found:
             return _Views(
                 np.zeros(0, np.int64),
                 np.zeros(0, np.int64),
@@ -521,19 +522,23 @@ class Associator:
                 np.zeros((3, 1)),
                 np.zeros((1, 0), np.int64),
             )
-        # All cameras' detections undistorted in one call (camera.CameraBank), then
-        # scattered into the zero-padded per-camera slots, in camera order.
-        cam = np.repeat(np.asarray(cams, np.int64), [len(u) for u in uvs])
-        uv = np.concatenate(uvs) if len(uvs) > 1 else uvs[0]
+        # In camera order; all cameras' detections undistorted in one call
+        # (camera.CameraBank), then scattered into the zero-padded per-camera slots.
+        found.sort(key=lambda f: f[0])
+        counts = [len(u) for _, u in found]
+        cam = np.repeat(np.array([i for i, _ in found], np.int64), counts)
+        uv = np.concatenate([u for _, u in found]) if len(found) > 1 else found[0][1]
         rays = self.bank.rays(cam, uv)
         good = np.isfinite(rays).all(axis=1)
-        if not good.all():
+        if good.all():
+            present = np.array([i for i, _ in found], np.int64)
+            count = np.array(counts, np.int64)
+            slot = np.repeat(np.arange(present.size), count)
+        else:
             cam, uv, rays = cam[good], uv[good], rays[good]
-        order = np.argsort(cam, kind="stable")
-        cam, uv, rays = cam[order], uv[order], rays[order]
-        present = np.flatnonzero(np.bincount(cam, minlength=len(self.cameras)))
-        slot = np.searchsorted(present, cam)
-        count = np.bincount(slot, minlength=present.size)
+            present = np.flatnonzero(np.bincount(cam, minlength=len(self.cameras)))
+            slot = np.searchsorted(present, cam)
+            count = np.bincount(slot, minlength=present.size)
         start = np.cumsum(count) - count
         pos = np.arange(cam.size) - start[slot]
         nmax = int(count.max()) if cam.size else 0

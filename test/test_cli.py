@@ -70,3 +70,17 @@ def test_bad_input_is_one_line_naming_the_file_and_exit_2(tmp_path):
         and lines[0].startswith("uav-camera-array: ")
         and "Traceback" not in run.stderr
     )
+
+
+def test_a_reader_that_leaves_early_is_not_an_error():
+    # `uav-camera-array calibrate check calib --json | head -c 10`
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uav_camera_array.cli", "calibrate", "check", "calib", "--json"],
+        cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # the reader is gone before the command prints: its write gets EPIPE
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 0
+    assert "Traceback" not in err

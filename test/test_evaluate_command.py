@@ -84,3 +84,13 @@ def test_unreadable_truth_is_a_one_line_error(files, tmp_path, capsys):
     assert (
         code == 2 and "bad.csv:2: column x: 'abc' is not a number" in err and err.count("\n") == 1
     )
+
+
+def test_a_missing_truth_csv_is_named_as_a_csv(tmp_path, capsys):
+    from uav_camera_array import cli
+
+    tracks = tmp_path / "t.csv"
+    tracks.write_text("stamp,track_id,x,y,z,vx,vy,vz,sigma\n0.0,1,0,0,0,0,0,0,0.1\n")
+    assert cli.main(["evaluate", str(tracks), "--truth", str(tmp_path / "nosuch.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "nosuch.csv: cannot read" in err and "bag" not in err

@@ -55,7 +55,8 @@ def load_truth(path: Path) -> np.ndarray:
 
     Raises CsvError / BagError for unreadable input, EvaluationError for a bag without truth.
     """
-    if path.is_file() and path.suffix.lower() == ".csv":
+    if path.suffix.lower() == ".csv" or (path.is_file() and path.suffix.lower() != ".mcap"):
+        # read_truth names a missing CSV as such, rather than as a missing bag.
         return read_truth(path)
     from .. import messages
     from ..bagio import BagReader

@@ -161,7 +161,10 @@ def render_charuco(cam: Camera, bearings: np.ndarray, board: BoardSpec) -> np.nd
     return img.reshape(h, SS, w, SS).mean(axis=(1, 3)).astype(np.uint8)
 
 
-@pytest.mark.skipif(not hasattr(cv2, "aruco"), reason="cv2.aruco not available")
+@pytest.mark.skipif(
+    not hasattr(getattr(cv2, "aruco", None), "CharucoDetector"),
+    reason="needs the OpenCV >= 4.7 cv2.aruco API (CharucoDetector)",
+)
 def test_charuco_board_calibrates_the_same_lens():
     board = BoardSpec("charuco", cols=7, rows=5, square=0.04, marker=0.03)
     grid = _bearing_grid(PINHOLE)

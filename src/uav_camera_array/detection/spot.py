@@ -321,15 +321,22 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     return label[inverse]
 
 
-def _patches(image: np.ndarray, n: int) -> np.ndarray:
-    """All n x n windows of ``image`` as a read-only (h-n+1, w-n+1, n, n) view (no copy).
+def _patches(image: np.ndarray, n: int, margin: int = 0) -> np.ndarray:
+    """The n x n windows of ``image`` as a read-only view (no copy), by top-left corner.
 
-    Indexing it with K top-left corners gathers K windows in one call, without
-    building a (K, n, n) index array (which costs more than the copy itself).
+    ``view[y, x]`` is the window whose top-left pixel is (x + margin, y + margin),
+    for 0 <= x, y <= side - n - 2 * margin: indexing it with K corners gathers K
+    windows in one call, without building a (K, n, n) index array (which costs
+    more than the copy itself).
     """
     h, w = image.shape
+    sy, sx = image.strides
     return np.ndarray(
-        (h - n + 1, w - n + 1, n, n), image.dtype, buffer=image, strides=image.strides * 2
+        (h - n - 2 * margin + 1, w - n - 2 * margin + 1, n, n),
+        image.dtype,
+        buffer=image,
+        offset=margin * (sy + sx),
+        strides=(sy, sx, sy, sx),
     )
 
 
@@ -626,7 +633,7 @@ class SpotDetector:
                 r,
                 ns,
                 np.array([w - 0.5, h - 0.5]),
-                np.array([[w - half - ns], [h - half - ns]]),
+                np.array([[w - 2 * half - ns], [h - 2 * half - ns]]),
             )
             self._roi_key = (h, w)
         return self._roi
@@ -644,7 +651,7 @@ class SpotDetector:
         r, ns, pred_max, corner_max = self._roi_constants(h, w)
         # NaN predictions compare False: dropped with those outside the frame.
         inside = (pred >= -0.5) & (pred < pred_max)
-        if not inside.all():
+        if np.count_nonzero(inside) < inside.size:
             pred = pred[inside.all(axis=1)]
         k = pred.shape[0]
         if k == 0:
@@ -657,13 +664,14 @@ class SpotDetector:
             raise DetectionError(
                 f"{self.frames.name}: ROI window {nb} px exceeds the {w}x{h} frame"
             )
-        corner = np.minimum(np.maximum(np.rint(pred.T).astype(np.int64) - r, half), corner_max)
-        search = _patches(img, ns)[corner[1], corner[0]].reshape(k, -1)  # (K, ns^2)
+        # corner: top-left of the search square less `half` (so that plus the
+        # peak's place in the square it is the centroid window's top-left).
+        corner = np.minimum(np.maximum(np.rint(pred.T).astype(np.int64) - r - half, 0), corner_max)
+        search = _patches(img, ns, half)[corner[1], corner[0]].reshape(k, -1)  # (K, ns^2)
         iy, ix = np.divmod(search.argmax(axis=1), ns)
-        corner[0] += ix - half
-        corner[1] += iy - half
-        # The centroid windows (corner: their top-left), centred on the peaks.
-        win = _patches(img, 2 * half + 1)[corner[1], corner[0]]
+        corner[0] += ix
+        corner[1] += iy
+        win = _patches(img, 2 * half + 1)[corner[1], corner[0]]  # centred on the peaks
         peak = win[:, half, half]
         pos = corner + half  # (2, K): the peaks
         level = bg.at_points(pos, (h, w))
@@ -672,7 +680,7 @@ class SpotDetector:
             if p.threshold > 0
             else level + p.threshold_sigma * bg.sigma
         )
-        if not (peak > thr).all():
+        if np.count_nonzero(peak > thr) < k:
             return Detections.empty(), True
         # Integer pixels: x > thr is x >= floor(thr) + 1, a comparison in the
         # frame's own dtype (floor(thr) + 1 <= peak fits; pixels are >= 0).
@@ -764,7 +772,7 @@ class SpotDetector:
         # compression artefact, the edge of a bright region) is not one.
         ok &= np.isfinite(off).all(axis=0) & (flux > 0)
         uv = (pos + off).T
-        if ok.all() and k <= p.max_spots:
+        if np.count_nonzero(ok) == k and k <= p.max_spots:
             return Detections(uv, area, flux)
         idx = np.flatnonzero(ok)
         if idx.size > p.max_spots:

@@ -106,6 +106,21 @@ def test_noise_estimate_is_unbiased_on_mono8():
     assert abs(bg.level.mean() - 30.0) < 4 * 0.3 / 4  # 16 tiles
 
 
+def test_background_level_from_frame_size_tables_equals_the_direct_interpolation():
+    # ROI mode reads the level at its peaks through per-frame-size tables; the
+    # numbers must be those of the bilinear formula exactly (ROI and full-frame
+    # searches then clip the same border pixels), inside tiles, between tile
+    # centres and in the extrapolated margin, on a grid with a gradient.
+    rng = np.random.default_rng(7)
+    shape = (700, 1000)
+    ramp = np.add.outer(np.linspace(0.0, 30.0, shape[0]), np.linspace(0.0, 50.0, shape[1]))
+    img = quantise(noise_frame(rng, shape, 20.0, 2.0) + ramp)
+    bg = estimate_background(img, 128, 16)
+    xy = np.stack([rng.integers(0, shape[1], 2000), rng.integers(0, shape[0], 2000)])
+    xy[:, :4] = [[0, shape[1] - 1, 0, shape[1] - 1], [0, 0, shape[0] - 1, shape[0] - 1]]
+    assert np.array_equal(bg.at_points(xy, shape), bg.at(xy[0], xy[1]))
+
+
 def test_isolated_hot_pixels_are_not_spots():
     rng = np.random.default_rng(6)
     fr = noise_frame(rng, (512, 512), 20.0, 2.0)

@@ -185,44 +185,50 @@ class Background:
         """:meth:`at` for positions ``xy`` (2, K): x row and y row.
 
         With ``shape`` (h, w), positions must be pixels of such a frame
-        (0 <= x < w, 0 <= y < h): the interpolation weights then come from
-        per-column and per-row tables built once per frame size (the same
-        numbers, fewer calls on a handful of points).
+        (0 <= x < w, 0 <= y < h): the first interpolation step (along x) then
+        comes from a table built once per frame size, every grid row already
+        interpolated at every column (the same numbers, fewer calls on a handful
+        of points).
         """
+        if shape is not None:
+            cols, n_rows, row, wt_y = self._axis_tables(shape)
+            pairs = cols.take((xy[0] * n_rows + row.take(xy[1]))[:, None] + _PAIR)
+            return np.add.reduce(pairs * wt_y.take(xy[1], axis=0), axis=1)
         flat, f_max, i_max, corners = self._lookup  # type: ignore[attr-defined]
         k = xy.shape[1]
-        if shape is not None:
-            col, wt_x, row, wt_y = self._axis_tables(shape)
-            q = flat.take((col.take(xy[0]) + row.take(xy[1]))[:, None] + corners)
-            wx, wy = wt_x.take(xy[0], axis=0), wt_y.take(xy[1], axis=0)
-        else:
-            # Both axes at once and the four tile centres around each point in one gather.
-            f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), f_max)
-            i0 = np.minimum(f.astype(np.int64), i_max)
-            wt = np.empty((2, k, 2))
-            np.subtract(f, i0, out=wt[:, :, 1])
-            np.subtract(1.0, wt[:, :, 1], out=wt[:, :, 0])
-            q = flat.take((i0[1] * corners[2] + i0[0])[:, None] + corners)
-            wx, wy = wt
+        # Both axes at once and the four tile centres around each point in one gather.
+        f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), f_max)
+        i0 = np.minimum(f.astype(np.int64), i_max)
+        wt = np.empty((2, k, 2))
+        np.subtract(f, i0, out=wt[:, :, 1])
+        np.subtract(1.0, wt[:, :, 1], out=wt[:, :, 0])
+        q = flat.take((i0[1] * corners[2] + i0[0])[:, None] + corners)
         # The two interpolation steps as sums over pairs.
-        top_bottom = np.add.reduce(q.reshape(k, 2, 2) * wx[:, None, :], axis=2)
-        return np.add.reduce(top_bottom * wy, axis=1)
+        top_bottom = np.add.reduce(q.reshape(k, 2, 2) * wt[0][:, None, :], axis=2)
+        return np.add.reduce(top_bottom * wt[1], axis=1)
 
-    def _axis_tables(self, shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
-        """Per column of a frame ``shape``: flat grid index and weights (1 - w, w); then per row."""
+    def _axis_tables(
+        self, shape: tuple[int, int]
+    ) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]:
+        """For a frame ``shape``: every padded grid row interpolated at every column (flat, w x rows),
+        the number of rows, and per frame row the grid row above it and the weights (1 - w, w)."""
         tables = self._tables  # type: ignore[attr-defined]
         if shape not in tables:
-            _, f_max, i_max, corners = self._lookup  # type: ignore[attr-defined]
-            out: list[np.ndarray] = []
-            for axis, stride in ((0, 1), (1, int(corners[2]))):
+            _, f_max, i_max, _ = self._lookup  # type: ignore[attr-defined]
+            lv = self._padded()
+            fw = []
+            for axis in (0, 1):
                 f = (np.arange(shape[1 - axis]) + 0.5) / self.tile + 0.5
                 f = np.minimum(np.maximum(f, 0.0), f_max[axis, 0])
                 i0 = np.minimum(f.astype(np.int64), i_max[axis, 0])
                 wt = np.empty((f.size, 2))
                 wt[:, 1] = f - i0
                 wt[:, 0] = 1.0 - wt[:, 1]
-                out += [i0 * stride, wt]
-            tables[shape] = tuple(out)
+                fw.append((i0, wt))
+            (c0, wx), (r0, wy) = fw
+            # Same products and sum as the direct formula's first step: bit-identical.
+            cols = lv[:, c0].T * wx[:, :1] + lv[:, c0 + 1].T * wx[:, 1:]
+            tables[shape] = (cols.ravel(), lv.shape[0], r0, wy)
         return tables[shape]
 
     def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:
@@ -387,6 +393,8 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
     total = np.add.reduce(ring * keep, axis=1, dtype=np.uint32)
     return np.divide(total, cnt, out=level.astype(np.float64), where=cnt > 0)
 
+
+_PAIR = np.array([0, 1])
 
 # 0-d arrays of the centroid iteration's constants: p^2 floor, p^2 / sw^2 ceiling,
 # s^2 floor, and 0.5, 1, -0.5 (a 0-d array operand is cheaper than a Python float).

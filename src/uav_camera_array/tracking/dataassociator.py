@@ -65,7 +65,7 @@ class GNNAssociator:
         tier = np.zeros(k, np.int64) if tier is None else np.asarray(tier, np.int64)
         free = np.ones(m, bool)
         rows_out, cols_out = [], []
-        for level in np.unique(tier):
+        for level in sorted(set(tier.tolist())):
             rows = np.flatnonzero(tier == level)
             cols = np.flatnonzero(free)
             if cols.size == 0:

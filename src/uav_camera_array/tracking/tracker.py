@@ -255,7 +255,9 @@ class Tracker:
             return tracks
         pos = np.array([t.x[:3] for t in conf])
         d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
-        i, j = np.nonzero(np.triu(d < self.params.birth_exclusion, 1))
+        i, j = np.nonzero(d < self.params.birth_exclusion)
+        upper = i < j  # each pair once, in the row-major order np.triu would give
+        i, j = i[upper], j[upper]
         if i.size == 0:
             return tracks
         drop = {id(conf[b] if conf[a].hits >= conf[b].hits else conf[a]) for a, b in zip(i, j)}

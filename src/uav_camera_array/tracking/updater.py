@@ -35,7 +35,7 @@ class KalmanUpdater:
         # K = P H^T S^-1, solved rather than inverted.
         gain = np.transpose(np.linalg.solve(S, np.transpose(PHt, (0, 2, 1))), (0, 2, 1))
         xn = x + np.einsum("kij,kj->ki", gain, nu)
-        IKH = np.tile(np.eye(6), (x.shape[0], 1, 1))
+        IKH = np.repeat(np.eye(6)[None], x.shape[0], axis=0)  # (np.tile is slower)
         IKH[:, :, :3] -= gain
         Pn = IKH @ P @ np.transpose(IKH, (0, 2, 1)) + gain @ R @ np.transpose(gain, (0, 2, 1))
         Pn = 0.5 * (Pn + np.transpose(Pn, (0, 2, 1)))

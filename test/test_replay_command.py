@@ -123,3 +123,20 @@ def test_an_output_folder_holding_something_else_as_bag_is_not_deleted(flight, t
     code = main(["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path)])
     assert code == 2 and "not a previous replay's output bag" in capsys.readouterr().err
     assert (tmp_path / "bag" / "precious.txt").read_text() == "mine"
+
+
+def test_the_configured_camera_subset_is_what_is_replayed(flight, tmp_path, capsys):
+    from uav_camera_array.calibration.io import load_rig
+
+    bag, calib = flight
+    names = load_rig(calib).names
+    subset = tmp_path / "subset.yaml"
+    subset.write_text(f"/**:\n  ros__parameters:\n    cameras: [{names[0]}, {names[-1]}]\n")
+    out = tmp_path / "out"
+    argv = ["replay", str(bag), "--calib", str(calib), "-o", str(out), "--no-bag", "--no-plots"]
+    assert main([*argv, "--config", str(subset)]) == 0
+    assert json.loads((out / "report.json").read_text())["cameras"] == [names[0], names[-1]]
+    unknown = tmp_path / "unknown.yaml"
+    unknown.write_text(f"/**:\n  ros__parameters:\n    cameras: [{names[0]}, nosuch]\n")
+    assert main([*argv, "--config", str(unknown)]) == 2
+    assert "cameras: 'nosuch' is not in the calibration" in capsys.readouterr().err

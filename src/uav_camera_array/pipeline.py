@@ -623,6 +623,7 @@ class NodeSettings:
     node: Any
     stage: Any
     ignored: tuple[str, ...] = ()
+    shared: Any = None  # logic.SharedParams: the /** cameras and calib_dir
 
 
 def node_settings(config_paths: Sequence[str | Path] | None) -> dict[str, NodeSettings]:
@@ -666,7 +667,7 @@ def node_settings(config_paths: Sequence[str | Path] | None) -> dict[str, NodeSe
             group.load(flat)
         ignored = tuple(sorted(k for k in flat if not any(g.owns(k) for g in groups)))
         stage = groups[2].settings if stage_cls is not None else {}
-        out[node] = NodeSettings(groups[1].settings, stage, ignored)
+        out[node] = NodeSettings(groups[1].settings, stage, ignored, groups[0].settings)
     return out
 
 
@@ -791,13 +792,25 @@ def replay(
         raise ReplayError(f"{bag}: no such rosbag2 (a folder with metadata.yaml, or a .bag file)")
     if executor not in EXECUTORS:
         raise ReplayError(f"executor: expected one of {', '.join(EXECUTORS)}, got {executor!r}")
+    from .ros.logic import select_cameras
+
     rig = load_rig(calib)
     settings = node_settings(config)
+    # The cameras the nodes would handle (`cameras` of /**, empty = all); the
+    # observation camera index stays the extrinsics order either way.
+    shared = settings[DETECTOR_NODE].shared
+    cameras = select_cameras(
+        rig, tuple(shared.cameras) if shared is not None else (), "cameras (/**)"
+    )
+    if len(cameras) < 2:
+        raise ReplayError(
+            f"cameras (/**): {', '.join(cameras)}: association needs at least two cameras"
+        )
     if truth is not None and not Path(truth).is_file():
         raise ReplayError(f"{truth}: no such ground-truth file (--truth)")
     with BagReader(bag) as probe:
         infos = probe.topics
-    plan = plan_topics({t: i.msgtype for t, i in infos.items()}, rig.names)
+    plan = plan_topics({t: i.msgtype for t, i in infos.items()}, cameras)
     truth_csv = Path(truth) if truth is not None else (None if plan.truth else find_truth(bag))
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -805,7 +818,9 @@ def replay(
         raise ReplayError(
             f"{out_dir}: cannot create the output folder: {exc.strerror or exc}"
         ) from exc
-    run = _ReplayRun(bag, rig, settings, plan, infos, stream if stream is not None else sys.stderr)
+    run = _ReplayRun(
+        bag, rig, settings, plan, infos, stream if stream is not None else sys.stderr, cameras
+    )
     run.execute(
         out_dir,
         workers=workers if workers is not None else (os.cpu_count() or 1),
@@ -818,7 +833,7 @@ def replay(
         "error": None if run.error is None else _one_line(run.error),
         "bag": str(bag),
         "calib": str(calib),
-        "cameras": list(rig.names),
+        "cameras": list(cameras),
         "inputs": {
             "images": dict(plan.images),
             "detections": dict(plan.detections),
@@ -861,7 +876,7 @@ class _ReplayRun:
     """
 
     def __init__(self, bag: Path, rig, settings: Mapping[str, NodeSettings], plan: TopicPlan,
-                 topics: Mapping[str, Any], stream) -> None:  # fmt: skip
+                 topics: Mapping[str, Any], stream, cameras: Sequence[str] | None = None) -> None:  # fmt: skip
         from . import messages
         from .ros import logic
 
@@ -877,7 +892,10 @@ class _ReplayRun:
         self.now = 0.0
         clock = lambda: self.now  # noqa: E731 - the nodes' ROS clock: bag time
         a, t = settings[ASSOCIATOR_NODE], settings[TRACKER_NODE]
-        self.associator = logic.AssociatorLogic(rig, rig.names, a.stage, a.node, self.types, clock)
+        self.cameras = list(cameras) if cameras is not None else list(rig.names)
+        self.associator = logic.AssociatorLogic(
+            rig, self.cameras, a.stage, a.node, self.types, clock
+        )
         self.tracker = logic.TrackerLogic(rig, t.stage, t.node, self.types, clock)
         self.lanes: DetectionLanes | None = None
         self.truth_rows: list[tuple] = []
@@ -905,8 +923,8 @@ class _ReplayRun:
                 f"{bag}: {topic} ignored: camera {cam} has images, which are re-detected"
             )
         fed = set(plan.images.values()) | set(plan.detections.values())
-        self.cameras_fed = [c for c in rig.names if c in fed]
-        unfed = [c for c in rig.names if c not in fed]
+        self.cameras_fed = [c for c in self.cameras if c in fed]
+        unfed = [c for c in self.cameras if c not in fed]
         if unfed:
             self.stats.warn(
                 f"{bag}: no images or detections for calibrated camera(s) {', '.join(unfed)}"
@@ -1100,7 +1118,7 @@ class _ReplayRun:
         self._last_diag = stamp
         if self.outputs.bag is None:
             return
-        statuses = _diagnostic_statuses(self.stats, self.rig.names)
+        statuses = _diagnostic_statuses(self.stats, self.cameras)
         statuses += self.associator.statuses() + self.tracker.statuses()
         self.outputs.write(
             "/diagnostics", self.msg.diagnostics_to_msg(statuses, stamp, self.types), stamp

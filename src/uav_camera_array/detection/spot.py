@@ -396,6 +396,28 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
 
 _PAIR = np.array([0, 1])
 
+# Pixels above half maximum cover pi * 2 ln 2 * s^2 = 4.355 s^2 of a Gaussian spot.
+_HALF_MAX_AREA = 4.355
+
+_FIRST_WEIGHTS: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _first_weights(n: int, s_max2: float) -> tuple[np.ndarray, np.ndarray]:
+    """First Gaussian weight of an n-pixel window centred on the peak, for each half-maximum count.
+
+    Returns the widths s^2 (n*n + 1,) and the weights (n*n + 1, n), indexed by
+    the count of pixels above half the peak (0..n*n): the same numbers the
+    centroid iteration computes, looked up instead of exponentiated.
+    """
+    key = (n, s_max2)
+    if key not in _FIRST_WEIGHTS:
+        u = _window_constants(n)[0]
+        sw2 = np.minimum(np.maximum(np.arange(n * n + 1) / _HALF_MAX_AREA, 0.36), s_max2)
+        w = np.exp(u * u * (_CENTROID_CONSTANTS[5] / sw2)[:, None])
+        _FIRST_WEIGHTS[key] = (sw2, w)
+    return _FIRST_WEIGHTS[key]
+
+
 # 0-d arrays of the centroid iteration's constants: p^2 floor, p^2 / sw^2 ceiling,
 # s^2 floor, and 0.5, 1, -0.5 (a 0-d array operand is cheaper than a Python float).
 _CENTROID_CONSTANTS = tuple(np.array(v) for v in (0.05, 0.9, 0.16, 0.5, 1.0, -0.5))
@@ -406,7 +428,7 @@ def _gaussian_centroid(
     shift: np.ndarray | None,
     psf_sigma: float,
     half: int,
-    s2_start: np.ndarray | None = None,
+    n_half: np.ndarray | None = None,
     iterations: int = 2,
 ) -> np.ndarray:
     """Iterated Gaussian-weighted centroid of background-subtracted windows.
@@ -421,7 +443,8 @@ def _gaussian_centroid(
     (8 pi s^4 sigma^2 / F^2 per axis).
     ``g`` (K, n, n): the windows; ``shift`` (2, K): each window's centre minus
     the peak's position (x, y), or None (all windows centred on their peak);
-    ``s2_start``: (K,) first guess of s^2 (default 1.5^2).
+    ``n_half``: (K,) integer count of pixels above half the peak, which
+    gives the first guess of s^2 (default 1.5^2).
     Returns offsets (2, K) of the centre from the peak, NaN where the weighted
     sum is not positive.
     """
@@ -443,21 +466,28 @@ def _gaussian_centroid(
     fixed = psf_sigma > 0
     s_max2 = max(half / 2.5, 0.8) ** 2
     sw2 = np.empty((2, k))
+    w_first = None
     if fixed:
         sw2[:] = psf_sigma**2
-    elif s2_start is not None:
-        sw2[:] = np.minimum(np.maximum(s2_start, 0.36), s_max2)
+    elif n_half is not None and shift is None:
+        # The first width comes from an integer count: its weights are tabulated.
+        sw2_table, w_table = _first_weights(n, s_max2)
+        sw2[:] = sw2_table.take(n_half)
+        w_first = w_table.take(n_half, axis=0)[None]  # (1, K, n): both axes
+    elif n_half is not None:
+        sw2[:] = np.minimum(np.maximum(n_half / _HALF_MAX_AREA, 0.36), s_max2)
     else:
         sw2[:] = min(2.25, s_max2)
     s2_max = np.array(s_max2)
     p2_min, p2_frac, s2_min, half_, one, neg_half = _CENTROID_CONSTANTS
     for _ in range(iterations):
-        inv = neg_half / sw2
-        if c is None:
-            w = np.exp(u2 * inv[0][:, None])[None]  # (1, K, n): both axes
+        if w_first is not None:
+            w, w_first = w_first, None
+        elif c is None:
+            w = np.exp(u2 * (neg_half / sw2)[0][:, None])[None]  # (1, K, n): both axes
         else:
             d = u - c[:, :, None]
-            w = np.exp(d * d * inv[:, :, None])  # (2, K, n): column and row weights
+            w = np.exp(d * d * (neg_half / sw2)[:, :, None])  # (2, K, n): column and row weights
         # Separable weight: the column profile weighted by the row weights and vice
         # versa, as stacked vector-matrix products (numpy's own small-matrix loop,
         # no threaded BLAS call per window).
@@ -746,14 +776,13 @@ class SpotDetector:
             peak = g[np.arange(k), cy, cx]
         ok = peak_raw > p.threshold if p.threshold > 0 else peak >= p.peak_sigma * bg.sigma
         if p.centroid == "gaussian":
-            # Start the weight width at the spot's: pixels above half maximum
-            # cover pi * 2 ln 2 * s^2 of a Gaussian spot.
+            # Start the weight width at the spot's (see _HALF_MAX_AREA).
             n_half = np.add.reduce(
                 (g > 0.5 * peak[:, None, None]).reshape(k, -1).view(np.uint8),
                 axis=1,
                 dtype=np.uint16,
             )
-            off = _gaussian_centroid(g, shift, p.psf_sigma, half, s2_start=n_half / 4.355)
+            off = _gaussian_centroid(g, shift, p.psf_sigma, half, n_half=n_half)
         else:
             u = _window_constants(2 * half + 1)[0]
             ox = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[0][:, None]

@@ -430,7 +430,7 @@ def _gaussian_centroid(
     half: int,
     n_half: np.ndarray | None = None,
     iterations: int = 2,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Iterated Gaussian-weighted centroid of background-subtracted windows.
 
     With weight W of width sw centred at c, the weighted centroid of a Gaussian
@@ -445,8 +445,8 @@ def _gaussian_centroid(
     the peak's position (x, y), or None (all windows centred on their peak);
     ``n_half``: (K,) integer count of pixels above half the peak, which
     gives the first guess of s^2 (default 1.5^2).
-    Returns offsets (2, K) of the centre from the peak, NaN where the weighted
-    sum is not positive.
+    Returns offsets (2, K) of the centre from the peak and (K,) whether they
+    are valid (the weighted sums positive on both axes).
     """
     k, n = g.shape[0], g.shape[1]
     u, basis, _ = _window_constants(n)
@@ -505,11 +505,7 @@ def _gaussian_centroid(
         step = (one + s2 / sw2) * (m if c is None else m - c)
         c = np.minimum(np.maximum(step if c is None else c + step, lo), hi)
         sw2 = s2
-    off = c if shift is None else c + shift
-    good = np.minimum.reduce(total, axis=0) > 0
-    if np.count_nonzero(good) < k:
-        off[:, ~good] = np.nan
-    return off
+    return (c if shift is None else c + shift), np.minimum.reduce(total, axis=0) > 0
 
 
 def _threshold_centroid(
@@ -782,7 +778,7 @@ class SpotDetector:
                 axis=1,
                 dtype=np.uint16,
             )
-            off = _gaussian_centroid(g, shift, p.psf_sigma, half, n_half=n_half)
+            off, good = _gaussian_centroid(g, shift, p.psf_sigma, half, n_half=n_half)
         else:
             u = _window_constants(2 * half + 1)[0]
             ox = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[0][:, None]
@@ -804,10 +800,11 @@ class SpotDetector:
                 off = np.stack(
                     [(b.sum(axis=1) * ox).sum(axis=1) / nb, (b.sum(axis=2) * oy).sum(axis=1) / nb]
                 )
+            good = np.isfinite(off).all(axis=0)
         flux = g.sum(axis=(1, 2))
         # A spot adds light: a window darker than its border on the whole (a
         # compression artefact, the edge of a bright region) is not one.
-        ok &= np.isfinite(off).all(axis=0) & (flux > 0)
+        ok &= good & (flux > 0)
         uv = (pos + off).T
         if np.count_nonzero(ok) == k and k <= p.max_spots:
             return Detections(uv, area, flux)

@@ -742,9 +742,21 @@ class Associator:
         seeded = np.flatnonzero(force[:, 0] >= 0)
         views[seeded, force[seeded, 0]] = force[seeded, 1]
         views[seeded, force[seeded, 2]] = force[seeded, 3]
+        need = min(p.min_views, v.n)
+        # A pair seed that found nothing beyond its own two views has, as its
+        # least-squares point, the seed point itself (the midpoint of the two rays'
+        # closest approach): the prediction test below is made on it now, so the
+        # clutter seeds are dropped before anything is solved for them.
+        n_views = (views >= 0).sum(axis=1)
+        lone = (n_views < need) & (n_views == 2) & (force[:, 0] >= 0)
+        if lone.any():
+            keep = ~lone
+            if preds.shape[0]:
+                d = np.linalg.norm(X[lone, None, :] - preds[None, :, :], axis=2)
+                keep[lone] = d.min(axis=1) <= p.prediction_radius
+            views = views[keep]
         views = _unique_rows(views)  # the pairs of one UAV agree from here on
         X = self._solve(v, views)
-        need = min(p.min_views, v.n)
         few = (views >= 0).sum(axis=1) < need
         if few.any() and preds.shape[0]:
             d = np.linalg.norm(X[few, None, :] - preds[None, :, :], axis=2)

@@ -785,6 +785,8 @@ class CameraBank:
         """(M, 2) raw pixels seen by cameras ``cam`` (M,) to (M, 3) unit optical-frame rays.
 
         As :meth:`Camera.bearings` row by row (NaN for pixels that do not undistort).
+        Raises nothing: shapes are not checked (a hot path; the callers validate
+        their input once).
         """
         cam = np.asarray(cam, np.int64)
         out = np.empty((cam.shape[0], 3))
@@ -808,17 +810,21 @@ class CameraBank:
         return out
 
     def rays(self, cam: np.ndarray, uv: np.ndarray) -> np.ndarray:
-        """(M, 3) unit world-frame rays of raw pixels ``uv`` seen by cameras ``cam``."""
+        """(M, 3) unit world-frame rays of raw pixels ``uv`` seen by cameras ``cam``
+        (:meth:`bearings` rotated by each camera's ``R``; NaN where they are)."""
         cam = np.asarray(cam, np.int64)
         b = self.bearings(cam, uv)
         R = self.R[cam]
         return b[:, 0, None] * R[:, :, 0] + b[:, 1, None] * R[:, :, 1] + b[:, 2, None] * R[:, :, 2]
 
-    def project_jacobian(self, cam: np.ndarray, points_world: np.ndarray):
+    def project_jacobian(
+        self, cam: np.ndarray, points_world: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (M, 2) of world points seen by cameras ``cam`` and ``d uv / d X_world`` (M, 2, 3).
 
-        As :meth:`Camera.project_camera_jacobian` of ``R^T (X - C)`` row by row,
-        with the Jacobian turned to the world frame; NaN where undefined.
+        As :meth:`Camera.project_jacobian`'s ``uv`` and ``J_point`` row by row; NaN
+        where undefined. Raises nothing: shapes are not checked (a hot path; the
+        callers validate their input once).
         """
         cam = np.asarray(cam, np.int64)
         M = cam.shape[0]

@@ -399,23 +399,34 @@ _PAIR = np.array([0, 1])
 # Pixels above half maximum cover pi * 2 ln 2 * s^2 = 4.355 s^2 of a Gaussian spot.
 _HALF_MAX_AREA = 4.355
 
-_FIRST_WEIGHTS: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
+_CENTROID_SETUP: dict[int, tuple[np.ndarray, ...]] = {}
 
 
-def _first_weights(n: int, s_max2: float) -> tuple[np.ndarray, np.ndarray]:
-    """First Gaussian weight of an n-pixel window centred on the peak, for each half-maximum count.
+def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
+    """Constants of the Gaussian centroid on n x n windows (n = 2 half + 1), built once per size.
 
-    Returns the widths s^2 (n*n + 1,) and the weights (n*n + 1, n), indexed by
-    the count of pixels above half the peak (0..n*n): the same numbers the
-    centroid iteration computes, looked up instead of exponentiated.
+    Returns u^2 (n,), the moment basis (n, 3), the centre limits -half/2 and
+    half/2 and the width limit s_max^2 (0-d arrays), and the first weight's
+    tables: widths s^2 (n*n + 1,) and weights (n*n + 1, n), indexed by the count
+    of pixels above half the peak (0..n*n): the same numbers the iteration
+    would compute, looked up instead of exponentiated.
     """
-    key = (n, s_max2)
-    if key not in _FIRST_WEIGHTS:
-        u = _window_constants(n)[0]
+    if n not in _CENTROID_SETUP:
+        u, basis, _ = _window_constants(n)
+        half = n // 2
+        s_max2 = max(half / 2.5, 0.8) ** 2
         sw2 = np.minimum(np.maximum(np.arange(n * n + 1) / _HALF_MAX_AREA, 0.36), s_max2)
         w = np.exp(u * u * (_CENTROID_CONSTANTS[5] / sw2)[:, None])
-        _FIRST_WEIGHTS[key] = (sw2, w)
-    return _FIRST_WEIGHTS[key]
+        _CENTROID_SETUP[n] = (
+            u * u,
+            basis,
+            np.array(-0.5 * half),
+            np.array(0.5 * half),
+            np.array(s_max2),
+            sw2,
+            w,
+        )
+    return _CENTROID_SETUP[n]
 
 
 # 0-d arrays of the centroid iteration's constants: p^2 floor, p^2 / sw^2 ceiling,
@@ -427,7 +438,6 @@ def _gaussian_centroid(
     g: np.ndarray,
     shift: np.ndarray | None,
     psf_sigma: float,
-    half: int,
     n_half: np.ndarray | None = None,
     iterations: int = 2,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -449,36 +459,31 @@ def _gaussian_centroid(
     are valid (the weighted sums positive on both axes).
     """
     k, n = g.shape[0], g.shape[1]
-    u, basis, _ = _window_constants(n)
-    u2 = u * u
+    u2, basis, lo, hi, s2_max, sw2_table, w_table = _centroid_setup(n)
     prof = np.empty((2, k, n))
     # The per-window state is kept as (2, K) arrays, x row and y row, and the
     # constants as 0-d arrays: on arrays this small, a broadcast or a Python
     # scalar operand costs more than the arithmetic.
     # Window coordinates u: the weight's centre starts on the peak, -shift, and
-    # is kept within +-half/2 of the peak.
-    lo, hi = np.array(-0.5 * half), np.array(0.5 * half)
+    # is kept within +-half/2 of the peak (n = 2 half + 1).
     if shift is None:
         c = None  # 0: the first weight is the same along both axes
     else:
         c = (-shift).astype(np.float64)
         lo, hi = lo + c, hi + c
     fixed = psf_sigma > 0
-    s_max2 = max(half / 2.5, 0.8) ** 2
     sw2 = np.empty((2, k))
     w_first = None
     if fixed:
         sw2[:] = psf_sigma**2
     elif n_half is not None and shift is None:
         # The first width comes from an integer count: its weights are tabulated.
-        sw2_table, w_table = _first_weights(n, s_max2)
         sw2[:] = sw2_table.take(n_half)
         w_first = w_table.take(n_half, axis=0)[None]  # (1, K, n): both axes
     elif n_half is not None:
-        sw2[:] = np.minimum(np.maximum(n_half / _HALF_MAX_AREA, 0.36), s_max2)
+        sw2[:] = np.minimum(np.maximum(n_half / _HALF_MAX_AREA, 0.36), s2_max)
     else:
-        sw2[:] = min(2.25, s_max2)
-    s2_max = np.array(s_max2)
+        sw2[:] = np.minimum(2.25, s2_max)
     p2_min, p2_frac, s2_min, half_, one, neg_half = _CENTROID_CONSTANTS
     for _ in range(iterations):
         if w_first is not None:
@@ -486,7 +491,7 @@ def _gaussian_centroid(
         elif c is None:
             w = np.exp(u2 * (neg_half / sw2)[0][:, None])[None]  # (1, K, n): both axes
         else:
-            d = u - c[:, :, None]
+            d = _window_constants(n)[0] - c[:, :, None]
             w = np.exp(d * d * (neg_half / sw2)[:, :, None])  # (2, K, n): column and row weights
         # Separable weight: the column profile weighted by the row weights and vice
         # versa, as stacked vector-matrix products (numpy's own small-matrix loop,
@@ -778,7 +783,7 @@ class SpotDetector:
                 axis=1,
                 dtype=np.uint16,
             )
-            off, good = _gaussian_centroid(g, shift, p.psf_sigma, half, n_half=n_half)
+            off, good = _gaussian_centroid(g, shift, p.psf_sigma, n_half=n_half)
         else:
             u = _window_constants(2 * half + 1)[0]
             ox = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[0][:, None]

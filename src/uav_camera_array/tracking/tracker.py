@@ -11,6 +11,7 @@ policy is a constructor argument.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,7 +176,8 @@ class Tracker:
                 track.hits += 1
                 track.misses = 0
                 track.last_hit = stamp
-                track.history.append((stamp, z[j].copy(), float(np.sqrt(np.trace(R[j]) / 3.0))))
+                rx, ry, rz = R[j].diagonal().tolist()  # floats: cheaper than np.trace here
+                track.history.append((stamp, z[j].copy(), math.sqrt((rx + ry + rz) / 3.0)))
                 if self.clutter.enabled:
                     track.recent.append((stamp, z[j].copy()))
             else:

@@ -451,14 +451,14 @@ class Associator:
         self.stats = AssociationStats(cameras=view.n, detections=int(view.count.sum()))
         if view.n < 2:
             return Observations.empty(frameset.stamp)
-        seeds = self._pair_seeds(view)
+        seeds, seed_points = self._pair_seeds(view)
         preds = (
             np.zeros((0, 3))
             if predictions is None
             else np.asarray(predictions, float).reshape(-1, 3)
         )
         preds = preds[np.isfinite(preds).all(axis=1)]
-        X = np.concatenate([self._seed_points(view, seeds), preds])
+        X = np.concatenate([seed_points, preds])
         force = np.concatenate([seeds, np.full((preds.shape[0], 4), -1, np.int64)])
         self.stats.seeds = int(X.shape[0])
         if X.shape[0] == 0:
@@ -550,12 +550,13 @@ class Associator:
             present, count, R, UV, self.centers[present], self.focal[present], *_flat_rays(R)
         )
 
-    def _pair_seeds(self, v: _Views) -> np.ndarray:
-        """Gated Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b)."""
+    def _pair_seeds(self, v: _Views) -> tuple[np.ndarray, np.ndarray]:
+        """Gated Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b),
+        and their seed points (S, 3), the midpoints of the two rays' closest approach."""
         p = self.params
         ia, ib = self._pairs(v.cams)
         if ia.size == 0:
-            return np.zeros((0, 4), np.int64)
+            return np.zeros((0, 4), np.int64), np.zeros((0, 3))
         t = v.centers[ib] - v.centers[ia]  # (Q, 3) baselines
         Ra, Rb = v.rays[ia], v.rays[ib]  # (Q, N, 3) copies
         # Padding rays (zero) would have a zero triple product and pass any gate: as
@@ -594,14 +595,22 @@ class Associator:
         ok = c <= gate
         q, i, j, c = q[ok], i[ok], j[ok], c[ok]
         if q.size == 0:
-            return np.zeros((0, 4), np.int64)
-        front = self._in_front(v, ia[q], ib[q], v.rays[ia[q], i], v.rays[ib[q], j])
-        q, i, j, c = q[front], i[front], j[front], c[front]
-        if q.size == 0:
-            return np.zeros((0, 4), np.int64)
+            return np.zeros((0, 4), np.int64), np.zeros((0, 3))
+        # Closest approach of the two rays: in front of both cameras, with enough
+        # parallax; its midpoint is the seed's point.
+        sa, sb = ia[q], ib[q]
+        da, db = v.rays[sa, i], v.rays[sb, j]
+        Ca, Cb = v.centers[sa], v.centers[sb]
+        lam_a, lam_b, cos = _closest_approach(Ca, da, Cb, db)
+        lo = p.min_range
+        front = (lam_a > lo) & (lam_b > lo) & (np.abs(cos) < self._cos_parallax)
+        if not front.any():
+            return np.zeros((0, 4), np.int64), np.zeros((0, 3))
+        X = 0.5 * ((Ca + lam_a[:, None] * da) + (Cb + lam_b[:, None] * db))
+        q, i, j, c, X = q[front], i[front], j[front], c[front], X[front]
         keep = _hungarian_by_pair(q, i, j, c, gate)
-        q, i, j = q[keep], i[keep], j[keep]
-        return np.stack([ia[q], i, ib[q], j], axis=1).astype(np.int64)
+        q, i, j, X = q[keep], i[keep], j[keep], X[keep]
+        return np.stack([ia[q], i, ib[q], j], axis=1).astype(np.int64), X
 
     def _seed_pair_table(self) -> tuple[np.ndarray, np.ndarray]:
         """Which camera pairs seed groups, and every camera's partners by baseline (widest first).
@@ -660,22 +669,6 @@ class Associator:
             )
             cost[q, :na, :nb] = np.where(np.isfinite(e), e, np.inf)
         return cost
-
-    def _in_front(self, v: _Views, sa, sb, da: np.ndarray, db: np.ndarray) -> np.ndarray:
-        """Candidates whose closest approach lies in front of both cameras, with enough parallax."""
-        lam_a, lam_b, cos = _closest_approach(v.centers[sa], da, v.centers[sb], db)
-        lo = self.params.min_range
-        return (lam_a > lo) & (lam_b > lo) & (np.abs(cos) < self._cos_parallax)
-
-    def _seed_points(self, v: _Views, seeds: np.ndarray) -> np.ndarray:
-        """Midpoints of the closest approach of each seed's two rays."""
-        if seeds.shape[0] == 0:
-            return np.zeros((0, 3))
-        sa, ia, sb, ib = seeds.T
-        da, db = v.rays[sa, ia], v.rays[sb, ib]
-        Ca, Cb = v.centers[sa], v.centers[sb]
-        lam_a, lam_b, _ = _closest_approach(Ca, da, Cb, db)
-        return 0.5 * ((Ca + lam_a[:, None] * da) + (Cb + lam_b[:, None] * db))
 
     def _search(self, v: _Views, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest detection to each point's reprojection in every camera: (index, error px), (S, n)."""

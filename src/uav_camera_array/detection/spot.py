@@ -705,7 +705,9 @@ class SpotDetector:
             )
         # corner: top-left of the search square less `half` (so that plus the
         # peak's place in the square it is the centroid window's top-left).
-        corner = np.minimum(np.maximum(np.rint(pred.T).astype(np.int64) - r - half, 0), corner_max)
+        corner = np.minimum(
+            np.maximum(np.rint(pred.T).astype(np.int64) - (r + half), 0), corner_max
+        )
         search = _patches(img, ns, half)[corner[1], corner[0]].reshape(k, -1)  # (K, ns^2)
         iy, ix = np.divmod(search.argmax(axis=1), ns)
         corner[0] += ix
@@ -725,7 +727,9 @@ class SpotDetector:
         # frame's own dtype (floor(thr) + 1 <= peak fits; pixels are >= 0).
         first = np.maximum(np.floor(thr) + 1.0, 0.0).astype(img.dtype)
         area = np.add.reduce(
-            (search >= first[:, None]).view(np.uint8), axis=1, dtype=np.uint32
+            (search >= first[:, None]).view(np.uint8),
+            axis=1,
+            dtype=np.uint16 if ns < 256 else np.uint32,
         ).astype(np.float64)
         if k > 1:
             key = pos[1] * w + pos[0]

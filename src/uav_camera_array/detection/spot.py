@@ -405,7 +405,7 @@ _CENTROID_SETUP: dict[int, tuple[np.ndarray, ...]] = {}
 def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
     """Constants of the Gaussian centroid on n x n windows (n = 2 half + 1), built once per size.
 
-    Returns u^2 (n,), the moment basis (n, 3), the centre limits -half/2 and
+    Returns u and u^2 (n,), the moment basis (n, 3), the centre limits -half/2 and
     half/2 and the width limit s_max^2 (0-d arrays), and the first weight's
     tables: widths s^2 (n*n + 1,) and weights (n*n + 1, n), indexed by the count
     of pixels above half the peak (0..n*n): the same numbers the iteration
@@ -418,6 +418,7 @@ def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
         sw2 = np.minimum(np.maximum(np.arange(n * n + 1) / _HALF_MAX_AREA, 0.36), s_max2)
         w = np.exp(u * u * (_CENTROID_CONSTANTS[5] / sw2)[:, None])
         _CENTROID_SETUP[n] = (
+            u,
             u * u,
             basis,
             np.array(-0.5 * half),
@@ -459,7 +460,7 @@ def _gaussian_centroid(
     are valid (the weighted sums positive on both axes).
     """
     k, n = g.shape[0], g.shape[1]
-    u2, basis, lo, hi, s2_max, sw2_table, w_table = _centroid_setup(n)
+    u, u2, basis, lo, hi, s2_max, sw2_table, w_table = _centroid_setup(n)
     prof = np.empty((2, k, n))
     # The per-window state is kept as (2, K) arrays, x row and y row, and the
     # constants as 0-d arrays: on arrays this small, a broadcast or a Python
@@ -491,14 +492,14 @@ def _gaussian_centroid(
         elif c is None:
             w = np.exp(u2 * (neg_half / sw2)[0][:, None])[None]  # (1, K, n): both axes
         else:
-            d = _window_constants(n)[0] - c[:, :, None]
+            d = u - c[:, :, None]
             w = np.exp(d * d * (neg_half / sw2)[:, :, None])  # (2, K, n): column and row weights
         # Separable weight: the column profile weighted by the row weights and vice
         # versa, as stacked vector-matrix products (numpy's own small-matrix loop,
         # no threaded BLAS call per window).
         np.multiply(np.matmul(w[-1][:, None, :], g)[:, 0, :], w[0], out=prof[0])
         np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[-1], out=prof[1])
-        total, first, second = np.matmul(prof, basis).transpose(2, 0, 1)  # (2, K) each
+        total, first, second = np.dot(prof, basis).transpose(2, 0, 1)  # (2, K) each
         m = first / total
         if fixed:
             s2 = sw2

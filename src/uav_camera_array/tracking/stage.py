@@ -13,7 +13,10 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
+
+# scipy.special, not scipy.stats: the same chi-square quantile without a second of
+# scipy.stats import on every node and command start.
+from scipy.special import chdtri
 
 from ..camera import CameraBank
 from ..config import from_parameters, param
@@ -136,7 +139,7 @@ class TrackerStage:
         n = np.asarray(tri.n_views, np.int64)
         dof = np.maximum(2 * n - 3, 1)
         if self._chi2_cache.shape[0] <= dof.max(initial=0):
-            self._chi2_cache = chi2.ppf(s.consistency, np.arange(1, 2 * dof.max() + 2)).astype(
+            self._chi2_cache = chdtri(np.arange(1, 2 * dof.max() + 2), 1.0 - s.consistency).astype(
                 float
             )
         limit = self._chi2_cache[dof - 1]

@@ -399,6 +399,11 @@ _PAIR = np.array([0, 1])
 # Pixels above half maximum cover pi * 2 ln 2 * s^2 = 4.355 s^2 of a Gaussian spot.
 _HALF_MAX_AREA = 4.355
 
+# 0-d arrays of the centroid iteration's constants: p^2 floor, p^2 / sw^2 ceiling,
+# s^2 floor, and 0.5, 1, -0.5 (a 0-d array operand is cheaper than a Python float).
+_CENTROID_CONSTANTS = tuple(np.array(v) for v in (0.05, 0.9, 0.16, 0.5, 1.0, -0.5))
+
+
 _CENTROID_SETUP: dict[int, tuple[np.ndarray, ...]] = {}
 
 
@@ -428,11 +433,6 @@ def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
             w,
         )
     return _CENTROID_SETUP[n]
-
-
-# 0-d arrays of the centroid iteration's constants: p^2 floor, p^2 / sw^2 ceiling,
-# s^2 floor, and 0.5, 1, -0.5 (a 0-d array operand is cheaper than a Python float).
-_CENTROID_CONSTANTS = tuple(np.array(v) for v in (0.05, 0.9, 0.16, 0.5, 1.0, -0.5))
 
 
 def _gaussian_centroid(
@@ -495,8 +495,8 @@ def _gaussian_centroid(
             d = u - c[:, :, None]
             w = np.exp(d * d * (neg_half / sw2)[:, :, None])  # (2, K, n): column and row weights
         # Separable weight: the column profile weighted by the row weights and vice
-        # versa, as stacked vector-matrix products (numpy's own small-matrix loop,
-        # no threaded BLAS call per window).
+        # versa, as stacked vector-matrix products (one matmul for all windows;
+        # cheaper here than einsum, and than building transposed windows).
         np.multiply(np.matmul(w[-1][:, None, :], g)[:, 0, :], w[0], out=prof[0])
         np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[-1], out=prof[1])
         total, first, second = np.dot(prof, basis).transpose(2, 0, 1)  # (2, K) each

@@ -391,6 +391,8 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
     # float windows, without float casting loops.
     cnt = np.add.reduce(keep.view(np.uint8), axis=1, dtype=np.uint32)
     total = np.add.reduce(ring * keep, axis=1, dtype=np.uint32)
+    if np.count_nonzero(cnt) == k:
+        return total / cnt
     return np.divide(total, cnt, out=level.astype(np.float64), where=cnt > 0)
 
 
@@ -412,7 +414,7 @@ def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
 
     Returns u and u^2 (n,), the moment basis (n, 3), the centre limits -half/2 and
     half/2 and the width limit s_max^2 (0-d arrays), and the first weight's
-    tables: widths s^2 (n*n + 1,) and weights (n*n + 1, n), indexed by the count
+    tables: widths s^2 (n*n + 1, 2), the same for x and y, and weights (n*n + 1, n), indexed by the count
     of pixels above half the peak (0..n*n): the same numbers the iteration
     would compute, looked up instead of exponentiated.
     """
@@ -422,6 +424,7 @@ def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
         s_max2 = max(half / 2.5, 0.8) ** 2
         sw2 = np.minimum(np.maximum(np.arange(n * n + 1) / _HALF_MAX_AREA, 0.36), s_max2)
         w = np.exp(u * u * (_CENTROID_CONSTANTS[5] / sw2)[:, None])
+        sw2 = np.stack([sw2, sw2], axis=1)  # (n*n + 1, 2): the x and the y row's start
         _CENTROID_SETUP[n] = (
             u,
             u * u,
@@ -479,7 +482,7 @@ def _gaussian_centroid(
         sw2[:] = psf_sigma**2
     elif n_half is not None and shift is None:
         # The first width comes from an integer count: its weights are tabulated.
-        sw2[:] = sw2_table.take(n_half)
+        sw2 = sw2_table.take(n_half, axis=0).T  # (2, K): both rows alike
         w_first = w_table.take(n_half, axis=0)[None]  # (1, K, n): both axes
     elif n_half is not None:
         sw2[:] = np.minimum(np.maximum(n_half / _HALF_MAX_AREA, 0.36), s2_max)
@@ -811,7 +814,7 @@ class SpotDetector:
                     [(b.sum(axis=1) * ox).sum(axis=1) / nb, (b.sum(axis=2) * oy).sum(axis=1) / nb]
                 )
             good = np.isfinite(off).all(axis=0)
-        flux = g.sum(axis=(1, 2))
+        flux = np.add.reduce(g, axis=(1, 2))
         # A spot adds light: a window darker than its border on the whole (a
         # compression artefact, the edge of a bright region) is not one.
         ok &= good & (flux > 0)

@@ -775,7 +775,8 @@ class SpotDetector:
         k = win.shape[0]
         local = _border_background(win, bg.at_points(pos) if level is None else level, bg.sigma)
         local3 = local[:, None, None]
-        g = np.subtract(win, local3, dtype=np.float64)
+        g = win.astype(np.float64)  # then subtract: faster than a mixed-type subtraction
+        g -= local3
         if shift is None:
             peak_raw = win[:, half, half]
             peak = g[:, half, half]

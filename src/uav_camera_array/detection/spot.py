@@ -135,6 +135,36 @@ class SpotParams:
             )
 
 
+_AXIS_TABLES: dict[tuple, tuple[np.ndarray, ...]] = {}
+
+
+def _axis_tables(
+    shape: tuple[int, int], tile: int, f_max: np.ndarray, i_max: np.ndarray, grid_width: int
+) -> tuple[np.ndarray, ...]:
+    """Bilinear lookup tables of a background grid for a frame ``shape`` (cached).
+
+    Per column: the flat grid index of the tile centre left of it and the
+    weights (1 - w, w); then per row: the flat index offset of the tile centre
+    above and its weights. Computed exactly as :meth:`Background.at_points`
+    computes them per point, so the levels are bit-identical.
+    """
+    key = (shape, tile, grid_width, float(f_max[1, 0]))
+    if key not in _AXIS_TABLES:
+        if len(_AXIS_TABLES) > 16:  # a few streams' sizes; never grows without bound
+            _AXIS_TABLES.clear()
+        out: list[np.ndarray] = []
+        for axis, stride in ((0, 1), (1, grid_width)):
+            f = (np.arange(shape[1 - axis]) + 0.5) / tile + 0.5
+            f = np.minimum(np.maximum(f, 0.0), f_max[axis, 0])
+            i0 = np.minimum(f.astype(np.int64), i_max[axis, 0])
+            wt = np.empty((f.size, 2))
+            wt[:, 1] = f - i0
+            wt[:, 0] = 1.0 - wt[:, 1]
+            out += [i0 * stride, wt]
+        _AXIS_TABLES[key] = tuple(out)
+    return _AXIS_TABLES[key]
+
+
 @dataclass(frozen=True)
 class Background:
     """Local background level per tile (DN), tile side (px) and the frame's noise sigma (DN)."""
@@ -159,7 +189,6 @@ class Background:
                 np.array([0, 1, nx, nx + 1]),
             ),
         )
-        object.__setattr__(self, "_tables", {})
 
     def _padded(self) -> np.ndarray:
         return self._grid  # type: ignore[attr-defined]
@@ -185,51 +214,29 @@ class Background:
         """:meth:`at` for positions ``xy`` (2, K): x row and y row.
 
         With ``shape`` (h, w), positions must be pixels of such a frame
-        (0 <= x < w, 0 <= y < h): the first interpolation step (along x) then
-        comes from a table built once per frame size, every grid row already
-        interpolated at every column (the same numbers, fewer calls on a handful
-        of points).
+        (0 <= x < w, 0 <= y < h): the interpolation weights then come from
+        per-column and per-row tables, which depend only on the frame size, the
+        tile and the grid's shape and so are built once per stream, not per
+        background estimate (the same numbers, fewer calls on a handful of points).
         """
-        if shape is not None:
-            cols, n_rows, row, wt_y = self._axis_tables(shape)
-            pairs = cols.take((xy[0] * n_rows + row.take(xy[1]))[:, None] + _PAIR)
-            return np.add.reduce(pairs * wt_y.take(xy[1], axis=0), axis=1)
         flat, f_max, i_max, corners = self._lookup  # type: ignore[attr-defined]
         k = xy.shape[1]
-        # Both axes at once and the four tile centres around each point in one gather.
-        f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), f_max)
-        i0 = np.minimum(f.astype(np.int64), i_max)
-        wt = np.empty((2, k, 2))
-        np.subtract(f, i0, out=wt[:, :, 1])
-        np.subtract(1.0, wt[:, :, 1], out=wt[:, :, 0])
-        q = flat.take((i0[1] * corners[2] + i0[0])[:, None] + corners)
+        if shape is not None:
+            col, wt_x, row, wt_y = _axis_tables(shape, self.tile, f_max, i_max, int(corners[2]))
+            q = flat.take((col.take(xy[0]) + row.take(xy[1]))[:, None] + corners)
+            wx, wy = wt_x.take(xy[0], axis=0), wt_y.take(xy[1], axis=0)
+        else:
+            # Both axes at once and the four tile centres around each point in one gather.
+            f = np.minimum(np.maximum((xy + 0.5) / self.tile + 0.5, 0.0), f_max)
+            i0 = np.minimum(f.astype(np.int64), i_max)
+            wt = np.empty((2, k, 2))
+            np.subtract(f, i0, out=wt[:, :, 1])
+            np.subtract(1.0, wt[:, :, 1], out=wt[:, :, 0])
+            q = flat.take((i0[1] * corners[2] + i0[0])[:, None] + corners)
+            wx, wy = wt
         # The two interpolation steps as sums over pairs.
-        top_bottom = np.add.reduce(q.reshape(k, 2, 2) * wt[0][:, None, :], axis=2)
-        return np.add.reduce(top_bottom * wt[1], axis=1)
-
-    def _axis_tables(
-        self, shape: tuple[int, int]
-    ) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]:
-        """For a frame ``shape``: every padded grid row interpolated at every column (flat, w x rows),
-        the number of rows, and per frame row the grid row above it and the weights (1 - w, w)."""
-        tables = self._tables  # type: ignore[attr-defined]
-        if shape not in tables:
-            _, f_max, i_max, _ = self._lookup  # type: ignore[attr-defined]
-            lv = self._padded()
-            fw = []
-            for axis in (0, 1):
-                f = (np.arange(shape[1 - axis]) + 0.5) / self.tile + 0.5
-                f = np.minimum(np.maximum(f, 0.0), f_max[axis, 0])
-                i0 = np.minimum(f.astype(np.int64), i_max[axis, 0])
-                wt = np.empty((f.size, 2))
-                wt[:, 1] = f - i0
-                wt[:, 0] = 1.0 - wt[:, 1]
-                fw.append((i0, wt))
-            (c0, wx), (r0, wy) = fw
-            # Same products and sum as the direct formula's first step: bit-identical.
-            cols = lv[:, c0].T * wx[:, :1] + lv[:, c0 + 1].T * wx[:, 1:]
-            tables[shape] = (cols.ravel(), lv.shape[0], r0, wy)
-        return tables[shape]
+        top_bottom = np.add.reduce(q.reshape(k, 2, 2) * wx[:, None, :], axis=2)
+        return np.add.reduce(top_bottom * wy, axis=1)
 
     def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:
         """Per-pixel level + k sigma as :meth:`at` gives it (float32, ``shape``)."""
@@ -395,8 +402,6 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
         return total / cnt
     return np.divide(total, cnt, out=level.astype(np.float64), where=cnt > 0)
 
-
-_PAIR = np.array([0, 1])
 
 # Pixels above half maximum cover pi * 2 ln 2 * s^2 = 4.355 s^2 of a Gaussian spot.
 _HALF_MAX_AREA = 4.355

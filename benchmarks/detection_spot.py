@@ -3,7 +3,9 @@
 Speed, on 2048x2048 mono8 NIR frames with 1-20 spots:
   - full-frame detection vs one cv2.threshold pass over the same frame (target <= 5x);
   - vs the obvious threshold + connectedComponentsWithStats baseline (target >= 10x faster);
-  - ROI mode (predicted positions given) vs full frame (target >= 10x faster).
+  - ROI mode (predicted positions given) vs full frame (target >= 10x faster);
+each printed twice, with OpenCV's default thread count and with cv2.setNumThreads(1)
+(the replay runs one detection lane per core, so a lane's detection gets one core).
 Accuracy, on pixel-integrated Gaussian spots (PSF sigma 0.8-3 px, random sub-pixel
 centres, peak SNR 20): per-axis RMS error and bias of each centroid method beside the
 binary-blob moment centroid (targets RMS <= 0.05 px, |bias| <= 0.01 px); recall at
@@ -66,7 +68,36 @@ def nir_frames(rng: np.random.Generator, n: int) -> tuple[list[np.ndarray], list
 
 
 def speed(rng: np.random.Generator, n_frames: int, repeat: int) -> None:
+    """Speed figures twice: with OpenCV's default thread count and with one thread.
+
+    The replay runs one detection lane per core, so each frame's detection
+    effectively gets one core; OpenCV's multi-threaded threshold and
+    connected-components passes then run on one thread too, and the
+    single-thread ratios are the ones a lane sees. The default-thread figures
+    are what one detector alone on an idle machine sees.
+    """
     frames, truth = nir_frames(rng, n_frames)
+    # Predictions 1 px off the truth (drawn once: both thread settings time the same work).
+    preds = {id(f): c + rng.normal(0, 1.0, c.shape) for f, c in zip(frames, truth)}
+    found = [SpotDetector().detect(f) for f in frames]
+    recall = np.mean([np.mean(match(d.uv, c, 1.5)[0] >= 0) for d, c in zip(found, truth)])
+    print(
+        f"speed: {n_frames} frames 2048x2048 mono8, 1-20 spots (PSF sigma 0.8-3, peak SNR 20-100), recall {recall:.3f}"
+    )
+    default_threads = cv2.getNumThreads()
+    settings = [(f"OpenCV default threads ({default_threads})", default_threads)]
+    if default_threads != 1:
+        settings.append(("OpenCV 1 thread (one detection lane per core, as in replay)", 1))
+    try:
+        for label, threads in settings:
+            cv2.setNumThreads(threads)
+            speed_figures(label, frames, preds, repeat)
+    finally:
+        cv2.setNumThreads(default_threads)
+
+
+def speed_figures(label: str, frames: list[np.ndarray], preds: dict, repeat: int) -> None:
+    """Time threshold, the CC baseline, full-frame and ROI detection at the current thread setting."""
     level = int(BACKGROUND + 4 * NOISE)
 
     out = np.empty(SHAPE, np.uint8)
@@ -81,15 +112,11 @@ def speed(rng: np.random.Generator, n_frames: int, repeat: int) -> None:
 
     det = SpotDetector()
     t_thr, t_base, t_full = timed([threshold_only, baseline, det._detect_full], frames, repeat)
-    found = [det.detect(f) for f in frames]
-    recall = np.mean([np.mean(match(d.uv, c, 1.5)[0] >= 0) for d, c in zip(found, truth)])
 
-    # ROI mode: positions predicted with 1 px error; each frame's full-frame time
-    # is measured interleaved with its ROI time.
+    # ROI mode: each frame's full-frame time is measured interleaved with its
+    # ROI time; the detector keeps the background model of its last full-frame
+    # search (the same scene).
     roi = SpotDetector(SpotParams(full_frame_interval=10**6))
-    # Predictions 1 px off the truth; the detector keeps the background model of
-    # its last full-frame search (the same scene).
-    preds = {id(f): c + rng.normal(0, 1.0, c.shape) for f, c in zip(frames, truth)}
 
     def roi_detect(img):
         return roi.detect(img, preds[id(img)])
@@ -98,9 +125,7 @@ def speed(rng: np.random.Generator, n_frames: int, repeat: int) -> None:
     t_roi_full, t_roi = timed([roi._detect_full, roi_detect], frames, repeat)
     assert not roi.last_full_frame
     ratio_roi = t_roi_full / t_roi
-    print(
-        f"speed: {n_frames} frames 2048x2048 mono8, 1-20 spots (PSF sigma 0.8-3, peak SNR 20-100), recall {recall:.3f}"
-    )
+    print(f"  [{label}]")
     print(f"  cv2.threshold pass           {t_thr * 1e3:8.3f} ms")
     print(f"  threshold + CC-with-stats    {t_base * 1e3:8.3f} ms")
     print(

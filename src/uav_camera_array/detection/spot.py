@@ -272,7 +272,13 @@ def estimate_background(
     d = (s1 - s[:, : s1.shape[1]]).ravel()
     # MAD start, then a clipped standard deviation. Integer data with little
     # noise can give a MAD of 0; the clip then starts from 0.5 DN.
-    sd = max(_MAD_TO_SIGMA * float(np.median(np.abs(d))), 0.5 * np.sqrt(2.0))
+    # The median as np.median computes it (mean of the two middle values), from a
+    # partition: without np.median's copy and NaN checks, which cost more here.
+    a = np.abs(d)
+    n_d = a.size
+    mid = np.partition(a, [(n_d - 1) // 2, n_d // 2])
+    mad = 0.5 * (float(mid[(n_d - 1) // 2]) + float(mid[n_d // 2]))
+    sd = max(_MAD_TO_SIGMA * mad, 0.5 * np.sqrt(2.0))
     inside = d[np.abs(d) < _CLIP * sd]
     var = float(np.dot(inside, inside) / inside.size) if inside.size else 0.0
     sigma = max(float(np.sqrt(var / _CLIP_VAR_KEPT / 2.0)), min_noise, 1e-6)
@@ -306,7 +312,16 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     cy = y.astype(np.int64) // c
     ncx = int(cx.max()) + 2
     keys = cy * ncx + cx
-    cells, inverse = np.unique(keys, return_inverse=True)
+    # np.unique(keys, return_inverse=True), by hand: a stable argsort and a
+    # run mask (the same cells and inverse, without np.unique's extra passes).
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    new_cell = np.empty(sk.size, bool)
+    new_cell[0] = True
+    np.not_equal(sk[1:], sk[:-1], out=new_cell[1:])
+    cells = sk[new_cell]
+    inverse = np.empty(sk.size, np.int64)
+    inverse[order] = np.cumsum(new_cell) - 1
     n = cells.size
     if n == 1:
         return np.zeros(x.size, np.int64)
@@ -316,7 +331,7 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     ccx = (cells % ncx)[None, :] + dx
     pos = np.minimum(np.searchsorted(cells, target), n - 1)
     hit = (cells[pos] == target) & (ccx >= 0) & (ccx < ncx)
-    a = np.broadcast_to(np.arange(n), hit.shape)[hit]
+    a = np.nonzero(hit)[1]  # the cell of each edge: hit's column
     b = pos[hit]
     if a.size == 0:
         return inverse
@@ -657,7 +672,11 @@ class SpotDetector:
         if p.threshold <= 0:
             # Cheap pre-test against the tile background (the final one uses the
             # window's border); 1 sigma of slack for the difference between the two.
-            ok &= (best >> 22) - bg.at(px, py) >= (p.peak_sigma - 1.0) * bg.sigma
+            # Only on clusters within the area limits (most are single noise pixels).
+            cand = np.flatnonzero(ok)
+            ok[cand] = (best[cand] >> 22) - bg.at_points(
+                np.stack([px[cand], py[cand]]), img.shape
+            ) >= (p.peak_sigma - 1.0) * bg.sigma
         if p.max_elongation < np.inf and ok.any():
             ok &= _elongation(x, y, label, area) <= p.max_elongation
         if not ok.any():
@@ -759,7 +778,8 @@ class SpotDetector:
     ) -> Detections:
         pos = np.stack([px, py])
         win, shift = _windows(img, pos, self.params.window)
-        return self._refine_windows(win, shift, pos, area, bg)
+        # Peaks are pixels of the frame: the per-stream level tables apply.
+        return self._refine_windows(win, shift, pos, area, bg, bg.at_points(pos, img.shape))
 
     def _refine_windows(
         self,

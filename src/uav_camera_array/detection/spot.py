@@ -33,6 +33,7 @@ windows around them are searched, with a full-frame search every
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -196,15 +197,23 @@ class Background:
     def _pad(self) -> np.ndarray:
         """The level grid with one tile of linear extrapolation on every side."""
         lv = self.level
-        if lv.shape[1] > 1:
-            lv = np.hstack([2 * lv[:, :1] - lv[:, 1:2], lv, 2 * lv[:, -1:] - lv[:, -2:-1]])
+        ny, nx = lv.shape
+        # Filled in place, columns first and then whole rows (corners from the
+        # extrapolated columns): one allocation instead of two stacks of copies.
+        out = np.empty((ny + 2, nx + 2), lv.dtype)
+        mid = out[1:-1]
+        mid[:, 1:-1] = lv
+        if nx > 1:
+            np.subtract(2 * lv[:, 0], lv[:, 1], out=mid[:, 0])
+            np.subtract(2 * lv[:, -1], lv[:, -2], out=mid[:, -1])
         else:
-            lv = np.hstack([lv, lv, lv])
-        if lv.shape[0] > 1:
-            lv = np.vstack([2 * lv[:1] - lv[1:2], lv, 2 * lv[-1:] - lv[-2:-1]])
+            mid[:, 0] = mid[:, -1] = lv[:, 0]
+        if ny > 1:
+            np.subtract(2 * out[1], out[2], out=out[0])
+            np.subtract(2 * out[-2], out[-3], out=out[-1])
         else:
-            lv = np.vstack([lv, lv, lv])
-        return lv
+            out[0] = out[-1] = out[1]
+        return out
 
     def at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Background level at pixel positions: bilinear between tile centres, linear beyond."""
@@ -292,7 +301,8 @@ def estimate_background(
     n = blocks.shape[2]
     # Interquartile mean: robust to a few bright samples, unbiased and not
     # integer-valued for noise, and the centre value of a tile with a gradient.
-    level = blocks[:, :, n // 4 : n - n // 4].mean(axis=2)
+    # (np.mean's own arithmetic: the sum in the samples' dtype, then one division.)
+    level = np.add.reduce(blocks[:, :, n // 4 : n - n // 4], axis=2) / (n - 2 * (n // 4))
     return Background(level=level, tile=ts * step, sigma=float(sigma))
 
 
@@ -307,7 +317,7 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     """
     if x.size == 0:
         return np.zeros(0, np.int64)
-    c = int(np.ceil(window))
+    c = math.ceil(window)
     cx = x.astype(np.int64) // c
     cy = y.astype(np.int64) // c
     ncx = int(cx.max()) + 2
@@ -651,7 +661,8 @@ class SpotDetector:
             return Detections.empty()
         xy = nz.reshape(-1, 2)
         x, y = xy[:, 0], xy[:, 1]
-        val = img[y, x]
+        # Flat gather: cheaper than 2-D fancy indexing.
+        val = img.reshape(-1).take(y.astype(np.intp) * img.shape[1] + x)
         if x.size == 0:
             return Detections.empty()
         if x.size > 0.25 * img.size and not self._flood_warned:

@@ -335,14 +335,21 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     n = cells.size
     if n == 1:
         return np.zeros(x.size, np.int64)
-    # Half of the 8-neighbourhood is enough for an undirected graph.
-    dx = np.array([1, -1, 0, 1])[:, None]
-    target = cells[None, :] + np.array([0, 1, 1, 1])[:, None] * ncx + dx
-    ccx = (cells % ncx)[None, :] + dx
-    pos = np.minimum(np.searchsorted(cells, target), n - 1)
-    hit = (cells[pos] == target) & (ccx >= 0) & (ccx < ncx)
-    a = np.nonzero(hit)[1]  # the cell of each edge: hit's column
-    b = pos[hit]
+    # Half of the 8-neighbourhood is enough for an undirected graph: the right
+    # neighbour, and the three below. ncx leaves an empty column right of the
+    # last occupied one, so a key +-1 never wraps onto a cell of another row.
+    # Cells are sorted: the right neighbour, if any, is the next cell; the ones
+    # below (keys t-1, t, t+1 with t = cell + ncx) are the (up to) three cells
+    # from the first one not below t-1: one search for all three.
+    right = np.flatnonzero(cells[1:] == cells[:-1] + 1)
+    low = cells + (ncx - 1)
+    start = np.searchsorted(cells, low)
+    nxt = np.minimum(start[None, :] + np.arange(3)[:, None], n - 1)  # (3, n)
+    hit = cells[nxt] <= low + 2  # >= low by the search
+    hit &= start[None, :] + np.arange(3)[:, None] < n
+    below_a = np.nonzero(hit)[1]  # the cell of each edge: hit's column
+    a = np.concatenate([right, below_a])
+    b = np.concatenate([right + 1, nxt[hit]])
     if a.size == 0:
         return inverse
     # Min-label propagation along cell adjacencies with pointer jumping: a few

@@ -160,6 +160,32 @@ def test_fragments_closer_than_the_clustering_window_are_one_candidate():
     assert len(np.unique(cluster_points(x, y, 1.0))) == 3  # J = 1 px: only touching pixels
 
 
+def test_clusters_are_the_8_connected_groups_of_occupied_cells():
+    # Eq. 4 on the cell grid of side ceil(J): a cluster is an 8-connected group of
+    # occupied cells (checked against scipy's labelling of the dense cell image),
+    # and each cluster's label is the index of its first cell in row-major order.
+    from scipy import ndimage
+
+    rng = np.random.default_rng(11)
+    for window in (1.0, 2.5, 3.0):
+        c = int(np.ceil(window))
+        for _ in range(40):
+            side = int(rng.integers(4, 120))
+            n = int(rng.integers(1, 300))
+            x, y = rng.integers(0, side, n), rng.integers(0, side, n)
+            label = cluster_points(x, y, window)
+            occupied = np.zeros((side // c + 1, side // c + 1), bool)
+            occupied[y // c, x // c] = True
+            truth = ndimage.label(occupied, structure=np.ones((3, 3)))[0][y // c, x // c]
+            # The same partition: label and truth determine each other.
+            pairs = np.unique(np.stack([label, truth]), axis=1)
+            assert len(np.unique(pairs[0])) == len(np.unique(pairs[1])) == pairs.shape[1]
+            cells = np.unique((y // c) * (side // c + 1) + x // c)
+            first = np.searchsorted(cells, (y // c) * (side // c + 1) + x // c)
+            for lab in np.unique(label):
+                assert lab == first[label == lab].min()
+
+
 def test_two_lamps_far_apart_are_two_detections_and_close_ones_one():
     rng = np.random.default_rng(9)
     fr = noise_frame(rng, (256, 256), 20.0, 2.0)

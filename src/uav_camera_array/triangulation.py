@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.sparse
 
 from .camera import CameraBank
 from .config import param
@@ -243,6 +244,12 @@ def triangulate_dlt(
 # --------------------------------------------------------------------------- internals
 
 
+_SPARSE_SUM_ROWS = 2048  # above this many sightings the sparse product wins
+# Above this many sightings, per-camera model calls on slices beat CameraBank's
+# per-row gathers (a frame set has tens; an offline log tens of thousands).
+_PER_CAMERA_ROWS = 2048
+
+
 def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """Sum the rows of ``values`` (L, ...) into ``n`` bins by ``index`` (L,).
 
@@ -256,6 +263,11 @@ def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     k = math.prod(tail)
     if L == 0:
         return np.zeros((n,) + tail)
+    if L > _SPARSE_SUM_ROWS:
+        # Large batches (offline triangulation of whole logs): one sparse indicator
+        # product is 3-10x faster than the bincount once building it is amortised.
+        S = scipy.sparse.csc_matrix((np.ones(L), index, np.arange(L + 1)), shape=(n, L))
+        return np.asarray(S @ values.reshape(L, k)).reshape((n,) + tail)
     # (k, L) layout: the callers' column arrays are usually that already (a transposed view).
     cols = values.reshape(L, k).T
     bins = (index[None, :] + n * np.arange(k)[:, None]).reshape(-1)
@@ -451,10 +463,19 @@ class _Problem:
         # inhomogeneous part of the solution does not depend on it; eq. 10's
         # unit-norm constraint does, mildly.)
         self.c_bar, self.c_scale, self.centre_n = _hartley(self.bank)
-        self.ray = self.bank.rays(self.camera, uv)
         # Sightings in camera order: every subset taken from it in order keeps each
         # camera's rows together.
         self.by_camera = np.argsort(self.camera, kind="stable")
+        if M > _PER_CAMERA_ROWS:
+            # Large batches: per-camera slices beat the bank's per-row gathers.
+            self.ray = np.empty((M, 3))
+            bounds = np.searchsorted(self.camera[self.by_camera], np.arange(len(self.cameras) + 1))
+            for c in range(len(self.cameras)):  # over cameras
+                sel = self.by_camera[bounds[c] : bounds[c + 1]]
+                if sel.size:
+                    self.ray[sel] = self.cameras[c].bearings(uv[sel]) @ self.R[c].T
+        else:
+            self.ray = self.bank.rays(self.camera, uv)
         self.views_per_point = np.bincount(self.point, minlength=P)
         # Residuals at the current solution, where ``fresh``.
         self.res = np.full((M, 2), np.nan)
@@ -499,9 +520,26 @@ class _Problem:
     # ------------------------------------------------------------------ projection
 
     def project(self, obs: np.ndarray, X_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals (L, 2) px and d uv / d X (L, 2, 3) of sightings ``obs`` at ``X_obs``."""
-        uv, J = self.bank.project_jacobian(self.camera[obs], X_obs)
-        return uv - self.uv[obs], J
+        """Residuals (L, 2) px and d uv / d X (L, 2, 3) of sightings ``obs`` at ``X_obs``.
+
+        ``obs`` must be in camera order (from :meth:`select`).
+        """
+        if obs.size <= _PER_CAMERA_ROWS:
+            uv, J = self.bank.project_jacobian(self.camera[obs], X_obs)
+            return uv - self.uv[obs], J
+        # Large batches: one camera model call per camera on contiguous slices.
+        r = np.empty((obs.size, 2))
+        J = np.empty((obs.size, 2, 3))
+        bounds = np.searchsorted(self.camera[obs], np.arange(len(self.cameras) + 1))
+        for c in range(len(self.cameras)):  # over cameras
+            if bounds[c] == bounds[c + 1]:
+                continue
+            sel = slice(bounds[c], bounds[c + 1])
+            R = self.R[c]
+            uv_c, J_c = self.cameras[c].project_camera_jacobian((X_obs[sel] - self.C[c]) @ R)
+            r[sel] = uv_c - self.uv[obs[sel]]
+            J[sel] = (J_c.reshape(-1, 3) @ R.T).reshape(-1, 2, 3)
+        return r, J
 
     # ------------------------------------------------------------------- solving
 

@@ -78,6 +78,7 @@ class MessageTypes:
         float64_array: Callable[[Any], Any],
         byte: Callable[[int], Any],
         typestore: Any = None,
+        serializer: Callable[[Any], bytes | memoryview] | None = None,
     ) -> None:
         self.name = name
         self._new = new
@@ -85,6 +86,7 @@ class MessageTypes:
         self.float64_array = float64_array
         self.byte = byte
         self.typestore = typestore
+        self._serializer = serializer
 
     def new(self, msgtype: str, **fields: Any) -> Any:
         """A ``msgtype`` message with ``fields`` set and every other field at its default.
@@ -97,9 +99,9 @@ class MessageTypes:
         """CDR bytes of ``msg`` (as stored in a rosbag2)."""
         if self.typestore is not None:
             return self.typestore.serialize_cdr(msg, msg.__msgtype__)
-        from rclpy.serialization import serialize_message  # ROS machines only
-
-        return serialize_message(msg)
+        if self._serializer is None:
+            raise MessageError(f"{self.name}: this binding cannot serialise messages")
+        return self._serializer(msg)
 
     def __repr__(self) -> str:
         return f"MessageTypes({self.name})"
@@ -208,7 +210,14 @@ def rclpy_types() -> MessageTypes:
         # Plain floats satisfy both the fixed-size (float64[9]) and sequence setters.
         return [float(v) for v in np.asarray(values, dtype=np.float64).reshape(-1)]
 
-    return MessageTypes("rclpy", new, uint8_array, float64_array, lambda v: bytes([int(v)]))
+    def serialize(msg: Any) -> bytes:
+        # rclpy's own CDR serialiser, looked up on first use: the binding belongs to the
+        # ROS layer, and this module must import where rclpy does not exist.
+        return importlib.import_module("rclpy.serialization").serialize_message(msg)
+
+    return MessageTypes(
+        "rclpy", new, uint8_array, float64_array, lambda v: bytes([int(v)]), serializer=serialize
+    )
 
 
 def _bytes_of(data: Any) -> np.ndarray:

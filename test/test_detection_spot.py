@@ -12,7 +12,7 @@ import pytest
 from render_helpers import add_spots, match, noise_frame, quantise, random_centres
 
 from uav_camera_array.detection import DetectionError, SpotDetector, SpotParams, make_detector
-from uav_camera_array.detection.spot import cluster_points, estimate_background
+from uav_camera_array.detection.spot import Background, cluster_points, estimate_background
 
 
 def _spot_frames(
@@ -119,6 +119,23 @@ def test_background_level_from_frame_size_tables_equals_the_direct_interpolation
     xy = np.stack([rng.integers(0, shape[1], 2000), rng.integers(0, shape[0], 2000)])
     xy[:, :4] = [[0, shape[1] - 1, 0, shape[1] - 1], [0, 0, shape[0] - 1, shape[0] - 1]]
     assert np.array_equal(bg.at_points(xy, shape), bg.at(xy[0], xy[1]))
+
+
+def test_background_level_from_the_per_row_table_equals_the_direct_interpolation():
+    # ROI mode reads its peaks' levels from the grid interpolated along x once
+    # per background: the same numbers bit for bit, also after the frame size
+    # changes (the table is rebuilt, not reused).
+    # Levels with full mantissas (an estimate's are short sums of integers, whose
+    # products with the weights happen to be exact even in float32).
+    rng = np.random.default_rng(8)
+    shape = (700, 1000)
+    for dtype in (np.float32, np.float64):
+        level = (20.0 + rng.normal(0.0, 3.0, (6, 8))).astype(dtype)
+        bg = Background(level=level, tile=128, sigma=2.0)
+        for size in (shape, (300, 450), shape):
+            xy = np.stack([rng.integers(0, size[1], 2000), rng.integers(0, size[0], 2000)])
+            xy[:, :4] = [[0, size[1] - 1, 0, size[1] - 1], [0, 0, size[0] - 1, size[0] - 1]]
+            assert np.array_equal(bg.at_pixels(xy[0], xy[1], size), bg.at(xy[0], xy[1]))
 
 
 def test_isolated_hot_pixels_are_not_spots():

@@ -247,6 +247,37 @@ class Background:
         top_bottom = np.add.reduce(q.reshape(k, 2, 2) * wx[:, None, :], axis=2)
         return np.add.reduce(top_bottom * wy, axis=1)
 
+    def at_pixels(self, x: np.ndarray, y: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """:meth:`at_points` of integer pixels ``x``, ``y`` (K,) of a frame ``shape`` (h, w), bit-identical.
+
+        The x step of the interpolation depends only on the column, so it is
+        done once per background and frame size for every column of every grid
+        row (a few rows of w values); a point then needs two gathers and the y
+        step instead of four gathers and both steps (the ROI path, a handful of
+        points per frame, where each call costs more than its arithmetic).
+        Positions must be pixels of the frame (0 <= x < w, 0 <= y < h).
+        """
+        rows = self.__dict__.get("_rows")
+        if rows is None or rows[0] != shape:
+            _, f_max, i_max, corners = self._lookup  # type: ignore[attr-defined]
+            gw = int(corners[2])
+            col, wt_x, row, wt_y = _axis_tables(shape, self.tile, f_max, i_max, gw)
+            # The same products (in float64, as at_points' mixed-type ones are)
+            # and sum as at_points' first step, per element.
+            grid = self._padded().astype(np.float64)
+            w_left, w_right = wt_x.T.copy()  # contiguous rows: faster products
+            along_x = grid.take(col, axis=1)
+            along_x *= w_left
+            right = grid.take(col + 1, axis=1)
+            right *= w_right
+            along_x += right
+            along_x = along_x.ravel()
+            rows = (shape, along_x, (row // gw) * shape[1], np.array([0, shape[1]]), wt_y)
+            object.__setattr__(self, "_rows", rows)
+        _, along_x, row_start, below, wt_y = rows
+        q = along_x.take((row_start.take(y) + x)[:, None] + below)  # (K, 2): above, below
+        return np.add.reduce(q * wt_y.take(y, axis=0), axis=1)
+
     def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:
         """Per-pixel level + k sigma as :meth:`at` gives it (float32, ``shape``)."""
         lv = self._padded()
@@ -761,7 +792,7 @@ class SpotDetector:
         win = _patches(img, 2 * half + 1)[corner[1], corner[0]]  # centred on the peaks
         peak = win[:, half, half]
         pos = corner + half  # (2, K): the peaks
-        level = bg.at_points(pos, (h, w))
+        level = bg.at_pixels(pos[0], pos[1], (h, w))
         thr = (
             np.full(k, float(p.threshold))
             if p.threshold > 0

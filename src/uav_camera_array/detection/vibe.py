@@ -28,6 +28,7 @@ frame.
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -140,6 +141,7 @@ class VibeDetector:
         self.reinitialisations = 0
         self.adaptations = 0
         self.last_foreground: np.ndarray | None = None
+        self._pool: ThreadPoolExecutor | None = None  # second core for classification
         self._kernels = {
             "close": _ellipse(self.params.close_size),
             "open": _ellipse(self.params.open_size),
@@ -215,17 +217,60 @@ class VibeDetector:
         assert self.model is not None
         p = self.params
         n, h, w = self.model.shape
-        r = p.radius
         count = np.empty(img.shape, np.uint8)
         fg = np.empty(img.shape, np.uint8)
-        diff = np.empty((_STRIP, w), np.uint8)
-        hit = np.empty_like(diff)
         own = self.model[int(self.rng.integers(n))]
         prop = self.model[int(self.rng.integers(n))]
         dy, dx = (int(v) for v in _NEIGHBOURS[int(self.rng.integers(8))])
         rate = -np.log1p(-1.0 / p.subsampling) if p.subsampling > 1 else np.inf
+        # Classification first, on both cores (OpenCV's per-element calls
+        # release the GIL but run single-threaded): the worker takes the lower
+        # half. The update of a strip changes the classification of a later
+        # strip only through its first row in the propagation plane (dy = +1);
+        # that row is corrected below, so the result is the same as classifying
+        # each strip right before its update.
+        half = min(h, ((h // 2 + _STRIP - 1) // _STRIP) * _STRIP)
+        if half < h:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1)
+            job = self._pool.submit(self._classify_rows, img, count, fg, half, h)
+            self._classify_rows(img, count, fg, 0, half)
+            job.result()
+        else:
+            self._classify_rows(img, count, fg, 0, h)
+        r = p.radius
         for y in range(0, h, _STRIP):
             rows = min(_STRIP, h - y)
+            nxt = y + rows
+            watch = dy == 1 and nxt < h
+            if watch:
+                before = prop[nxt].copy()
+            im = img[y : y + rows]
+            self._update_strip(im, fg[y : y + rows], own[y : y + rows], prop, y, dy, dx, rate)
+            if watch:
+                after = prop[nxt]
+                changed = np.flatnonzero(after != before)
+                if changed.size:
+                    v = img[nxt, changed].astype(np.int16)
+                    was = np.abs(v - before[changed]) < r
+                    now = np.abs(v - after[changed]) < r
+                    c = count[nxt, changed].astype(np.int16) + now - was
+                    count[nxt, changed] = c
+                    fg[nxt, changed] = np.where(c < p.min_matches, 255, 0)
+        return fg
+
+    def _classify_rows(
+        self, img: np.ndarray, count: np.ndarray, fg: np.ndarray, y0: int, y1: int
+    ) -> None:
+        """Match counts and foreground (0/255) of rows ``y0:y1``, in cache-sized strips."""
+        assert self.model is not None
+        p = self.params
+        w = img.shape[1]
+        r = p.radius
+        diff = np.empty((_STRIP, w), np.uint8)
+        hit = np.empty_like(diff)
+        for y in range(y0, y1, _STRIP):
+            rows = min(_STRIP, y1 - y)
             c = count[y : y + rows]
             c.fill(0)
             im = img[y : y + rows]
@@ -235,10 +280,7 @@ class VibeDetector:
                 cv2.absdiff(im, sample, dst=d)
                 cv2.threshold(d, r - 1, 1, cv2.THRESH_BINARY_INV, dst=t)  # 1 where |d| < R
                 cv2.add(c, t, dst=c)
-            f = fg[y : y + rows]
-            cv2.compare(c, p.min_matches, cv2.CMP_LT, dst=f)
-            self._update_strip(im, f, own[y : y + rows], prop, y, dy, dx, rate)
-        return fg
+            cv2.compare(c, p.min_matches, cv2.CMP_LT, dst=fg[y : y + rows])
 
     def _update_strip(
         self,

@@ -8,8 +8,8 @@ background pixel, with probability 1/phi, replaces one of its own samples chosen
 at random and, independently with probability 1/phi, one random sample of a
 random 8-neighbour (spatial propagation, which absorbs ghosts and slow drift).
 
-Vectorised: classification loops over the N samples only (three OpenCV calls per
-sample on strips of the frame); the random updates are drawn from a seeded
+Vectorised: classification loops over the N samples only (two calls per
+sample on strips of the frame, on both cores); the random updates are drawn from a seeded
 ``numpy.random.Generator``, so runs repeat exactly.
 
 After ViBe, as in the paper's 4.2, a morphological closing and a regional
@@ -267,19 +267,24 @@ class VibeDetector:
         p = self.params
         w = img.shape[1]
         r = p.radius
-        diff = np.empty((_STRIP, w), np.uint8)
-        hit = np.empty_like(diff)
+        # |frame - sample| < R  <=>  sample in [frame - (R-1), frame + (R-1)]
+        # (saturated at 0 and 255, which samples cannot pass): one inRange per
+        # sample instead of absdiff + threshold. inRange writes 255 for a
+        # match, and 255 subtracted modulo 256 adds one to the count.
+        lo = np.empty((_STRIP, w), np.uint8)
+        hi = np.empty_like(lo)
+        hit = np.empty_like(lo)
         for y in range(y0, y1, _STRIP):
             rows = min(_STRIP, y1 - y)
             c = count[y : y + rows]
             c.fill(0)
             im = img[y : y + rows]
-            d = diff[:rows]
-            t = hit[:rows]
+            a, b, t = lo[:rows], hi[:rows], hit[:rows]
+            cv2.subtract(im, r - 1, dst=a)
+            cv2.add(im, r - 1, dst=b)
             for sample in self.model[:, y : y + rows]:
-                cv2.absdiff(im, sample, dst=d)
-                cv2.threshold(d, r - 1, 1, cv2.THRESH_BINARY_INV, dst=t)  # 1 where |d| < R
-                cv2.add(c, t, dst=c)
+                cv2.inRange(sample, a, b, dst=t)
+                np.subtract(c, t, out=c)
             cv2.compare(c, p.min_matches, cv2.CMP_LT, dst=fg[y : y + rows])
 
     def _update_strip(

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from ros_scene import H, W, make_rig, truth  # the scene the live tests in ros/ use too
 
 from uav_camera_array import messages as M
 from uav_camera_array.calibration.io import Rig
-from uav_camera_array.camera import Camera, Intrinsics, Pose
 from uav_camera_array.capture import CaptureParams, Frame
 from uav_camera_array.config import ConfigError, load_parameter_files
 from uav_camera_array.ros import qos
@@ -46,32 +46,11 @@ REPO = Path(__file__).resolve().parents[1]
 NOISE_PX = 0.3
 RATE = 20.0
 T0 = 1_700_000_000.0
-W, H, F = 320, 240, 300.0
 
 
 def through_dds(msg):
     """A CDR round trip: what a subscriber receives."""
     return STORE.deserialize_cdr(TYPES.serialize(msg), msg.__msgtype__)
-
-
-def make_rig() -> Rig:
-    K = np.array([[F, 0, W / 2 - 0.5], [0, F, H / 2 - 0.5], [0, 0, 1]])
-    target = np.array([0.0, 0.0, 20.0])
-    positions = [(-25.0, -20.0, 2.0), (25.0, -20.0, 2.0), (0.0, 30.0, 2.0)]
-    cams = [
-        Camera(
-            f"cam{i}",
-            Intrinsics(W, H, K, "plumb_bob", np.zeros(5), f"cam{i}"),
-            Pose.look_at(p, target),
-        )
-        for i, p in enumerate(positions)
-    ]
-    return Rig(cams)
-
-
-def truth(t: float) -> tuple[np.ndarray, np.ndarray]:
-    velocity = np.array([3.0, 1.0, 0.5])
-    return np.array([-4.0, -1.0, 18.0]) + velocity * t, velocity
 
 
 class Clock:

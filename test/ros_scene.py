@@ -1,4 +1,4 @@
-"""The small simulated scene of the live ROS 2 tests (no rclpy here)."""
+"""The small simulated scene of the node tests: test_node_logic.py and the live ROS 2 tests in ros/."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ RATE = 20.0
 
 
 def make_rig() -> Rig:
-    """Three cameras around the flight volume (the scene of test_node_logic.py)."""
+    """Three cameras around the flight volume."""
     K = np.array([[F, 0, W / 2 - 0.5], [0, F, H / 2 - 0.5], [0, 0, 1]])
     target = np.array([0.0, 0.0, 20.0])
     positions = [(-25.0, -20.0, 2.0), (25.0, -20.0, 2.0), (0.0, 30.0, 2.0)]

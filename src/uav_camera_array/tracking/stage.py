@@ -18,10 +18,9 @@ import numpy as np
 # scipy.stats import on every node and command start.
 from scipy.special import chdtri
 
-from ..camera import CameraBank
 from ..config import from_parameters, param
 from ..selection import SelectionParams
-from ..triangulation import Triangulation, TriangulationParams, _segment_sum, triangulate
+from ..triangulation import Triangulation, TriangulationParams, triangulate, triangulate_rays
 from ..types import Observations, TrackSet
 from .tracker import Tracker, TrackingError, TrackingParams
 
@@ -171,122 +170,6 @@ class TrackerStage:
     def mean_rms(self) -> float:
         """Mean RMS reprojection error (px) of the points passed to the tracker so far."""
         return self.rms_sum / self.points if self.points else float("nan")
-
-
-def triangulate_rays(
-    cameras,
-    point: np.ndarray,
-    camera: np.ndarray,
-    uv: np.ndarray,
-    n_points: int | None = None,
-    sigma_px: float = 1.0,
-    robust: bool = True,
-    params: TriangulationParams | None = None,
-) -> Triangulation:
-    """Weighted least-squares intersection of the sightings' rays, as a :class:`Triangulation`.
-
-    The maximum-likelihood point under isotropic *angular* noise ``sigma_px / f``
-    per view: each view's squared distance from its ray, ``|(I - d d^T)(X - C)|^2``,
-    is the squared angle times ``r^2``, so weights ``f^2 / r^2`` (refined twice
-    from the current ranges) make the sum the pixel-scaled angular error; the
-    normal matrix ``sum w (I - d d^T)`` over ``sigma_px^2`` is its Fisher
-    information, whose inverse is the covariance. Same interface, statuses and
-    robust view rejection as :func:`..triangulation.triangulate`, without its
-    per-camera projection calls: for rigs whose frame rate leaves no time for
-    Levenberg-Marquardt. Residuals are on the tangent plane of each observed
-    ray, in pixels along the camera's x and y axes.
-    """
-    from ..triangulation import BEHIND, FEW_VIEWS, OK, PARALLEL
-
-    p = params or TriangulationParams()
-    point = np.asarray(point, np.int64)
-    camera = np.asarray(camera, np.int64)
-    uv = np.asarray(uv, np.float64).reshape(-1, 2)
-    P = int(n_points if n_points is not None else (point.max() + 1 if point.size else 0))
-    M = point.size
-    # All sightings through one batched camera model (camera.CameraBank).
-    bank = CameraBank.of(cameras)
-    d = bank.rays(camera, uv)
-    C = bank.C[camera]
-    f = bank.focal[camera]
-    axes = np.transpose(bank.R[camera], (0, 2, 1))[:, :2]  # rows of R^T: camera x, y axes
-    inlier = np.isfinite(d).all(axis=1)
-    d = np.where(inlier[:, None], d, 0.0)
-
-    def solve(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        w = w * inlier
-        Mi = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
-        # Per-point sums as one sparse product (np.add.at is slow on small batches).
-        # Per-point sums in one call (np.add.at is slow on small batches).
-        sums = _segment_sum(
-            point,
-            np.concatenate(
-                [w[:, None] * Mi.reshape(M, 9), w[:, None] * (Mi @ C[:, :, None])[..., 0]], axis=1
-            ),
-            P,
-        )
-        A = sums[:, :9].reshape(P, 3, 3)
-        b = sums[:, 9:]
-        ok = np.linalg.det(A) > 1e-30
-        X = np.full((P, 3), np.nan)
-        X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
-        return X, A
-
-    def errors(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        V = X[point] - C
-        r = np.linalg.norm(V, axis=1)
-        u = V / np.where(r > 0, r, 1.0)[:, None]
-        tangent = u - np.einsum("ij,ij->i", u, d)[:, None] * d
-        res = f[:, None] * np.einsum("mij,mj->mi", axes, tangent)
-        return res, r
-
-    X, _ = solve(f**2)
-    for _ in range(2):
-        _, r = errors(X)
-        X, A = solve(f**2 / np.maximum(r, 1e-9) ** 2)
-    if robust:
-        thr = max(p.robust_sigma * sigma_px, p.robust_gate_px)
-        res, _ = errors(X)
-        e2 = np.where(inlier, np.einsum("ij,ij->i", res, res), 0.0)
-        counts = np.bincount(point[inlier], minlength=P)
-        # The worst view of each point with 3+ views, when it is off by more than the gate.
-        order = np.lexsort((-e2, point))
-        first = np.ones(M, bool)
-        first[1:] = point[order[1:]] != point[order[:-1]]
-        worst = order[first]
-        drop = worst[(e2[worst] > thr * thr) & (counts[point[worst]] >= 3)]
-        if drop.size:
-            inlier[drop] = False
-            _, r = errors(X)
-            X, A = solve(f**2 / np.maximum(r, 1e-9) ** 2)
-    res, r = errors(X)
-    status = np.full(P, OK, np.int64)
-    pairs = np.unique(point[inlier] * (int(camera.max(initial=0)) + 1) + camera[inlier])
-    n_cams = np.bincount(pairs // (int(camera.max(initial=0)) + 1), minlength=P)
-    status[n_cams < p.min_views] = FEW_VIEWS
-    depth = np.einsum("ij,ij->i", X[point] - C, d)
-    behind = np.bincount(point[inlier & (depth <= 0)], minlength=P) > 0
-    status[(status == OK) & behind] = BEHIND
-    # Parallax: the largest angle of a point's rays from their mean direction.
-    mean = np.zeros((P, 3))
-    np.add.at(mean, point[inlier], d[inlier])
-    mean /= np.maximum(np.linalg.norm(mean, axis=1), 1e-12)[:, None]
-    cosang = np.einsum("ij,ij->i", d, mean[point])
-    spread = np.full(P, 1.0)
-    np.minimum.at(spread, point[inlier], cosang[inlier])
-    status[
-        (status == OK) & (2 * np.degrees(np.arccos(np.clip(spread, -1, 1))) < p.min_parallax_deg)
-    ] = PARALLEL
-    ok = status == OK
-    cov = np.full((P, 3, 3), np.nan)
-    cov[ok] = sigma_px**2 * np.linalg.inv(A[ok])
-    e2 = np.einsum("ij,ij->i", res, res)
-    n = np.bincount(point[inlier], minlength=P)
-    rms = np.sqrt(np.bincount(point[inlier], e2[inlier], minlength=P) / np.maximum(n, 1))
-    X[~ok] = np.nan
-    rms[~ok] = np.nan
-    res[~ok[point]] = np.nan
-    return Triangulation(X, cov, rms, res, inlier, n, status)
 
 
 __all__ = [

@@ -82,6 +82,19 @@ def pyplot():
     return plt
 
 
+def _save(plt, fig, path: str | Path) -> None:
+    """Write ``fig`` as PNG and close it. Raises CalibrationError naming the file."""
+    fig.tight_layout()
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot write: {exc.strerror or exc}") from exc
+    finally:
+        plt.close(fig)
+
+
 def plot_rig_and_flight(
     path: str | Path, cameras: Mapping[str, Any], points: np.ndarray, title: str = ""
 ) -> None:
@@ -114,15 +127,7 @@ def plot_rig_and_flight(
         ax.grid(True, alpha=0.3)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot write: {exc.strerror or exc}") from exc
-    finally:
-        plt.close(fig)
+    _save(plt, fig, path)
 
 
 def plot_coverage(
@@ -155,12 +160,4 @@ def plot_coverage(
     ax.set_title(title or f"board coverage: {len(views)} views")
     if sc is not None:
         fig.colorbar(sc, ax=ax, label="view rms reprojection error (px)", shrink=0.8)
-    fig.tight_layout()
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise CalibrationError(f"{path}: cannot write: {exc.strerror or exc}") from exc
-    finally:
-        plt.close(fig)
+    _save(plt, fig, path)

@@ -216,8 +216,7 @@ def test_the_shipped_parameter_file_builds_the_stage(repo_root):
 
 
 def test_ray_triangulation_agrees_with_levenberg_marquardt_within_the_noise():
-    from uav_camera_array.triangulation import triangulate_rays
-    from uav_camera_array.triangulation import triangulate
+    from uav_camera_array.triangulation import triangulate, triangulate_rays
 
     cams = ring_rig(4)
     rng = np.random.default_rng(8)

@@ -174,3 +174,56 @@ def test_polarity_selects_dark_silhouettes_or_both():
         det.detect(frame(False))
         found[polarity] = sorted(np.round(det.detect(frame(True)).uv[:, 0]).tolist())
     assert found == {"dark": [44.0], "bright": [144.0], "both": [44.0, 144.0]}
+
+
+def _brute_force_foreground(det: VibeDetector, img: np.ndarray) -> np.ndarray:
+    """ViBe's classification by definition: fewer than #min of the N samples within R."""
+    p = det.params
+    close = np.abs(det.model.astype(np.int16) - img.astype(np.int16)) < p.radius
+    return close.sum(axis=0) < p.min_matches
+
+
+@pytest.mark.parametrize("noise, changed_share", [(2.0, 0.002), (8.0, 0.4)])
+def test_early_stop_classification_equals_comparing_every_sample(noise, changed_share):
+    # Few undecided pixels take the sparse path (remaining samples gathered by
+    # index), many the dense one: both must give the full comparison's mask.
+    rng = np.random.default_rng(11)
+    det = VibeDetector()
+    det.initialise(quantise(np.full((96, 160), 120.0) + rng.normal(0, noise, (96, 160))))
+    img = quantise(np.full((96, 160), 120.0) + rng.normal(0, noise, (96, 160)))
+    far = rng.random(img.shape) < changed_share
+    img[far] = quantise(rng.uniform(0, 255, far.sum()))
+    fg = det._classify(img)
+    assert set(np.unique(fg)) <= {0, 255}
+    assert np.array_equal(fg > 0, _brute_force_foreground(det, img))
+
+
+def test_update_is_conservative_random_and_propagates_to_one_neighbour():
+    det = VibeDetector(VibeParams(seed=3))
+    h, w = 200, 300
+    det.detect(np.full((h, w), 100, np.uint8))  # every sample is 100
+    # Background everywhere (within R of 100), each pixel's value distinct from
+    # its 8 neighbours' so a propagated value tells its direction; plus a dark
+    # foreground square whose value must reach no model (conservative update).
+    yy, xx = np.indices((h, w))
+    img = (101 + (7 * xx + 3 * yy) % 16).astype(np.uint8)
+    img[50:80, 50:80] = 20
+    det.detect(img)
+    changed = det.model != 100
+    assert not (det.model == 20).any()
+    planes = np.flatnonzero(changed.any(axis=(1, 2)))
+    assert 1 <= planes.size <= 2  # one plane for the own update, one for propagation
+    # Own updates write the pixel's value; the others all come from one neighbour direction.
+    k, y, x = np.nonzero(changed)
+    own = det.model[k, y, x] == img[y, x]
+    dirs = set()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            ys, xs = np.clip(y[~own] - dy, 0, h - 1), np.clip(x[~own] - dx, 0, w - 1)
+            if (dy, dx) != (0, 0) and np.array_equal(det.model[k, y, x][~own], img[ys, xs]):
+                dirs.add((dy, dx))
+    assert len(dirs) == 1
+    # Each background pixel updates itself with probability 1/phi and, independently,
+    # a neighbour with 1/phi: about 2/phi of the pixels are written (binomial spread).
+    expected = 2 * (h * w - 30 * 30) / det.params.subsampling
+    assert abs(changed.sum() - expected) < 5 * np.sqrt(expected) + 2 * (h + w)

@@ -8,9 +8,11 @@ background pixel, with probability 1/phi, replaces one of its own samples chosen
 at random and, independently with probability 1/phi, one random sample of a
 random 8-neighbour (spatial propagation, which absorbs ghosts and slow drift).
 
-Vectorised: classification loops over the N samples only (two calls per
-sample on strips of the frame, on both cores); the random updates are drawn from a seeded
-``numpy.random.Generator``, so runs repeat exactly.
+Vectorised: classification compares whole sample planes with the frame, and
+only the first #min of them everywhere (the rest only where a pixel is still
+undecided, the published early stop); the update is two masked plane copies
+whose random choices come from a table drawn once and a handful of draws per
+frame from a seeded ``numpy.random.Generator``, so runs repeat exactly.
 
 After ViBe, as in the paper's 4.2, a morphological closing and a regional
 merge join the pieces spinning propellers split a UAV into: foreground pixels
@@ -28,7 +30,6 @@ frame.
 from __future__ import annotations
 
 import logging
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -41,7 +42,12 @@ from .spot import cluster_points
 
 log = logging.getLogger(__name__)
 
-_STRIP = 64  # rows per classification strip
+# Undecided pixels after the first #min samples beyond this share of the frame
+# are compared densely (gathering samples by index costs more per pixel).
+_SPARSE_FRACTION = 1 / 32
+# The update table exceeds the frame by this many rows and columns: its
+# (pad + 1)^2 offsets are the distinct update patterns.
+_TABLE_PAD = 64
 _NEIGHBOURS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])
 
 
@@ -141,7 +147,7 @@ class VibeDetector:
         self.reinitialisations = 0
         self.adaptations = 0
         self.last_foreground: np.ndarray | None = None
-        self._pool: ThreadPoolExecutor | None = None  # second core for classification
+        self._table: np.ndarray | None = None  # update choices (0/255), see _update
         self._kernels = {
             "close": _ellipse(self.params.close_size),
             "open": _ellipse(self.params.open_size),
@@ -153,6 +159,7 @@ class VibeDetector:
         self.model = None
         self.level = None
         self.rng = np.random.default_rng(self.params.seed)
+        self._table = None
 
     # ------------------------------------------------------------------ public
 
@@ -193,129 +200,109 @@ class VibeDetector:
     def initialise(self, img: np.ndarray) -> None:
         """One-frame initialisation: each sample is the value of a random 3x3 neighbour."""
         self.model = _init_samples(img, self.params.samples, self.rng)
+        h, w = img.shape
+        if self._table is None or self._table.shape != (h + _TABLE_PAD, w + _TABLE_PAD):
+            # Each entry updates with probability exactly 1/phi.
+            chosen = (
+                self.rng.random((h + _TABLE_PAD, w + _TABLE_PAD)) < 1.0 / self.params.subsampling
+            )
+            self._table = chosen.astype(np.uint8) * np.uint8(255)
 
     # ------------------------------------------------------------------ ViBe
 
     def _classify_and_update(self, img: np.ndarray) -> np.ndarray:
         """ViBe's classification and conservative update; returns the foreground mask (0/255).
 
-        Classification: a pixel is background when at least #min of its N samples
-        lie within R. Update (Barnich 2011, 3.3-3.4): each background pixel, with
-        probability 1/phi, writes its value into a random sample of its own model
-        and, independently with probability 1/phi, into a random sample of a
-        random 8-neighbour's model.
+        Classification (Barnich 2011, 3.1): a pixel is background when at least
+        #min of its N samples lie within R. The whole frame is classified
+        against the model as it was before this frame's update, then updated.
+        """
+        fg = self._classify(img)
+        self._update(img, fg)
+        return fg
 
-        Both run strip by strip (64 rows, a few hundred kB), so the running count,
-        the scratch buffers and the strip of the sample planes being updated are
-        still in the CPU cache. The updating pixels of a strip are
-        ``-rows*W ln(1 - 1/phi)`` uniform draws with replacement (each pixel is
-        drawn at least once with probability exactly 1/phi). The sample index
-        and the neighbour direction are drawn once per frame for all pixels: for
-        each pixel that is the same uniform choice, independent from frame to
-        frame, that ViBe makes, and it keeps the writes inside one sample plane.
+    def _classify(self, img: np.ndarray) -> np.ndarray:
+        """Foreground mask (0/255): fewer than #min of the pixel's N samples within R.
+
+        Barnich 2011 stop comparing a pixel's samples as soon as #min match. The
+        vectorised analogue: the first #min sample planes are compared over the
+        whole frame, which settles every pixel whose first #min samples all
+        match (on sky, all but a fraction of a percent); only the undecided
+        pixels are compared with the remaining samples, gathered by index. The
+        mask is exactly that of comparing all N samples everywhere. When many
+        pixels stay undecided (a re-initialisation is coming) the remaining
+        planes are compared densely instead, which is cheaper beyond a few
+        percent of the frame.
         """
         assert self.model is not None
         p = self.params
-        n, h, w = self.model.shape
-        count = np.empty(img.shape, np.uint8)
-        fg = np.empty(img.shape, np.uint8)
-        own = self.model[int(self.rng.integers(n))]
-        prop = self.model[int(self.rng.integers(n))]
-        dy, dx = (int(v) for v in _NEIGHBOURS[int(self.rng.integers(8))])
-        rate = -np.log1p(-1.0 / p.subsampling) if p.subsampling > 1 else np.inf
-        # Classification first, on both cores (OpenCV's per-element calls
-        # release the GIL but run single-threaded): the worker takes the lower
-        # half. The update of a strip changes the classification of a later
-        # strip only through its first row in the propagation plane (dy = +1);
-        # that row is corrected below, so the result is the same as classifying
-        # each strip right before its update.
-        half = min(h, ((h // 2 + _STRIP - 1) // _STRIP) * _STRIP)
-        if half < h:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=1)
-            job = self._pool.submit(self._classify_rows, img, count, fg, half, h)
-            self._classify_rows(img, count, fg, 0, half)
-            job.result()
-        else:
-            self._classify_rows(img, count, fg, 0, h)
-        r = p.radius
-        for y in range(0, h, _STRIP):
-            rows = min(_STRIP, h - y)
-            nxt = y + rows
-            watch = dy == 1 and nxt < h
-            if watch:
-                before = prop[nxt].copy()
-            im = img[y : y + rows]
-            self._update_strip(im, fg[y : y + rows], own[y : y + rows], prop, y, dy, dx, rate)
-            if watch:
-                after = prop[nxt]
-                changed = np.flatnonzero(after != before)
-                if changed.size:
-                    v = img[nxt, changed].astype(np.int16)
-                    was = np.abs(v - before[changed]) < r
-                    now = np.abs(v - after[changed]) < r
-                    c = count[nxt, changed].astype(np.int16) + now - was
-                    count[nxt, changed] = c
-                    fg[nxt, changed] = np.where(c < p.min_matches, 255, 0)
-        return fg
-
-    def _classify_rows(
-        self, img: np.ndarray, count: np.ndarray, fg: np.ndarray, y0: int, y1: int
-    ) -> None:
-        """Match counts and foreground (0/255) of rows ``y0:y1``, in cache-sized strips."""
-        assert self.model is not None
-        p = self.params
-        w = img.shape[1]
-        r = p.radius
+        m, r = p.min_matches, p.radius
         # |frame - sample| < R  <=>  sample in [frame - (R-1), frame + (R-1)]
         # (saturated at 0 and 255, which samples cannot pass): one inRange per
-        # sample instead of absdiff + threshold. inRange writes 255 for a
-        # match, and 255 subtracted modulo 256 adds one to the count.
-        lo = np.empty((_STRIP, w), np.uint8)
-        hi = np.empty_like(lo)
-        hit = np.empty_like(lo)
-        for y in range(y0, y1, _STRIP):
-            rows = min(_STRIP, y1 - y)
-            c = count[y : y + rows]
-            c.fill(0)
-            im = img[y : y + rows]
-            a, b, t = lo[:rows], hi[:rows], hit[:rows]
-            cv2.subtract(im, r - 1, dst=a)
-            cv2.add(im, r - 1, dst=b)
-            for sample in self.model[:, y : y + rows]:
-                cv2.inRange(sample, a, b, dst=t)
-                np.subtract(c, t, out=c)
-            cv2.compare(c, p.min_matches, cv2.CMP_LT, dst=fg[y : y + rows])
+        # sample. inRange writes 255 for a match, and 255 subtracted modulo 256
+        # adds one to the count.
+        lo = cv2.subtract(img, r - 1)
+        hi = cv2.add(img, r - 1)
+        count = np.zeros(img.shape, np.uint8)
+        hit = np.empty_like(count)
+        for sample in self.model[:m]:
+            cv2.inRange(sample, lo, hi, dst=hit)
+            np.subtract(count, hit, out=count)
+        fg = cv2.compare(count, m, cv2.CMP_LT)  # undecided so far
+        undecided = cv2.countNonZero(fg)
+        if undecided == 0 or m == p.samples:
+            return fg
+        if undecided > fg.size * _SPARSE_FRACTION:
+            for sample in self.model[m:]:
+                cv2.inRange(sample, lo, hi, dst=hit)
+                np.subtract(count, hit, out=count)
+            return cv2.compare(count, m, cv2.CMP_LT, dst=fg)
+        xy = cv2.findNonZero(fg).reshape(-1, 2)
+        x, y = xy[:, 0], xy[:, 1]
+        diff = self.model[m:, y, x].astype(np.int16) - img[y, x].astype(np.int16)
+        total = count[y, x] + np.count_nonzero(np.abs(diff) < r, axis=0)
+        settled = total >= m
+        fg[y[settled], x[settled]] = 0
+        return fg
 
-    def _update_strip(
-        self,
-        im: np.ndarray,
-        f: np.ndarray,
-        own: np.ndarray,
-        prop: np.ndarray,
-        y: int,
-        dy: int,
-        dx: int,
-        rate: float,
-    ) -> None:
-        """Random conservative update of one strip (rows ``y``.. of the frame)."""
-        rows, w = im.shape
-        size = rows * w
-        draws = size if not np.isfinite(rate) else max(int(round(size * rate)), 1)
-        flat_im = im.reshape(-1)
-        flat_f = f.reshape(-1)
-        # Own model.
-        pos = self.rng.integers(0, size, draws) if np.isfinite(rate) else np.arange(size)
-        pos = pos[flat_f[pos] == 0]
-        own.reshape(-1)[pos] = flat_im[pos]
-        # Spatial propagation into the neighbour (dy, dx), which may lie in the next strip.
-        src = self.rng.integers(0, size, draws) if np.isfinite(rate) else np.arange(size)
-        src = src[flat_f[src] == 0]
-        h = prop.shape[0]
-        ty = y + src // w + dy
-        tx = src % w + dx
-        ok = (ty >= 0) & (ty < h) & (tx >= 0) & (tx < w)
-        prop.reshape(-1)[ty[ok] * w + tx[ok]] = flat_im[src[ok]]
+    def _update(self, img: np.ndarray, fg: np.ndarray) -> None:
+        """Random conservative update with spatial propagation (Barnich 2011, 3.4).
+
+        Each background pixel, with probability 1/phi, writes its value into a
+        random sample of its own model and, independently with probability
+        1/phi, into a random sample of a random 8-neighbour's model.
+
+        As in the authors' implementation, the random choice of updating pixels
+        comes from a table drawn once (``_tables``) and read at a random offset
+        each frame: a 2-D shift of an i.i.d. Bernoulli(1/phi) field, so each
+        pixel updates with probability 1/phi, independently of its neighbours
+        and (over the table's thousands of offsets) of its past. The sample
+        index and the neighbour direction are drawn once per frame for all
+        pixels: for each pixel that is the same uniform choice, independent
+        from frame to frame, that ViBe makes, and it turns the update into two
+        masked copies of whole planes. All per-frame draws (two offsets, two
+        sample indices, one direction) come from the seeded generator, so a run
+        repeats exactly.
+        """
+        assert self.model is not None and self._table is not None
+        n, h, w = self.model.shape
+        th, tw = self._table.shape
+        k_own, k_prop, d, oy_own, oy_prop = self.rng.integers(
+            [0, 0, 0, 0, 0], [n, n, 8, th - h + 1, th - h + 1]
+        )
+        ox_own, ox_prop = self.rng.integers(0, tw - w + 1, 2)
+        # Updating and background: the table's 255 minus the foreground's 255, saturated.
+        own = cv2.subtract(self._table[oy_own : oy_own + h, ox_own : ox_own + w], fg)
+        cv2.copyTo(img, own, dst=self.model[k_own])
+        src = cv2.subtract(self._table[oy_prop : oy_prop + h, ox_prop : ox_prop + w], fg)
+        dy, dx = (int(v) for v in _NEIGHBOURS[d])
+        # Pixel (y, x) writes into its neighbour (y + dy, x + dx); border pixels
+        # whose neighbour lies outside the frame do not propagate.
+        ys = slice(max(-dy, 0), h - max(dy, 0))
+        xs = slice(max(-dx, 0), w - max(dx, 0))
+        yd = slice(max(dy, 0), h - max(-dy, 0))
+        xd = slice(max(dx, 0), w - max(-dx, 0))
+        cv2.copyTo(img[ys, xs], src[ys, xs], dst=self.model[k_prop][yd, xd])
 
     def _rescale(self, gain: float) -> None:
         """Scale every sample by the brightness ratio of a sudden global illumination change."""

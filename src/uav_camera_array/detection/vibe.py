@@ -357,11 +357,12 @@ class VibeDetector:
                 if x.size == 0:
                     return Detections.empty()
         assert self.model is not None
+        # Signed difference from the background (the median of the pixel's
+        # samples): the polarity test and the intensity.
+        signed = img[y, x].astype(np.float64) - np.median(self.model[:, y, x], axis=0)
         if p.polarity != "both":
-            # Signed difference from the background (the median of the pixel's samples).
-            signed = img[y, x].astype(np.int16) - np.median(self.model[:, y, x], axis=0)
             keep = signed < 0 if p.polarity == "dark" else signed > 0
-            x, y, piece = x[keep], y[keep], piece[keep]
+            x, y, piece, signed = x[keep], y[keep], piece[keep], signed[keep]
             if x.size == 0:
                 return Detections.empty()
         piece_area = np.bincount(piece)[piece]
@@ -375,16 +376,12 @@ class VibeDetector:
         if not ok.any():
             return Detections.empty()
         keep = ok[label]
-        x, y, label = x[keep], y[keep], label[keep]
+        x, y, label, signed = x[keep], y[keep], label[keep], signed[keep]
         n = np.maximum(area, 1).astype(np.float64)
         u = np.bincount(label, x, minlength=area.size) / n
         v = np.bincount(label, y, minlength=area.size) / n
-        # Intensity: mean |frame - background| over the target, the background
-        # being the median of the pixel's samples.
-        assert self.model is not None
-        bgv = np.median(self.model[:, y, x], axis=0)
-        diff = np.abs(img[y, x].astype(np.float64) - bgv)
-        inten = np.bincount(label, diff, minlength=area.size) / n
+        # Intensity: mean |frame - background| over the target.
+        inten = np.bincount(label, np.abs(signed), minlength=area.size) / n
         idx = np.flatnonzero(ok)
         if idx.size > p.max_blobs:
             idx = idx[np.argsort(-area[idx], kind="stable")[: p.max_blobs]]

@@ -38,26 +38,29 @@ def speed(n_frames: int) -> None:
     frames = [scene.frame(t) for t in range(n_frames)]
     vibe = VibeDetector()
     mog = cv2.createBackgroundSubtractorMOG2()
-    t_vibe, t_mog = [], []
+    t_vibe, t_mog = [], []  # (wall, process CPU) per frame
     vibe.detect(frames[0])
     mog.apply(frames[0])
     for f in frames[1:]:
         # Alternate frame by frame so load from other processes hits both alike.
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         vibe.detect(f)
-        t1 = time.perf_counter()
+        c1, t1 = time.process_time(), time.perf_counter()
         mog.apply(f)
-        t2 = time.perf_counter()
-        t_vibe.append(t1 - t0)
-        t_mog.append(t2 - t1)
-    v, m = float(np.median(t_vibe)), float(np.median(t_mog))
+        c2, t2 = time.process_time(), time.perf_counter()
+        t_vibe.append((t1 - t0, c1 - c0))
+        t_mog.append((t2 - t1, c2 - c1))
+    (v, v_cpu), (m, m_cpu) = np.median(t_vibe, axis=0), np.median(t_mog, axis=0)
+    # Per-frame ratios show how much of the margin survives the slowest frames.
+    lo, hi = np.percentile(np.array(t_mog)[:, 0] / np.array(t_vibe)[:, 0], [10, 90])
     print(
         f"speed: {n_frames} frames 1920x1080 mono8 (median per frame), OpenCV {cv2.__version__}, "
-        f"{cv2.getNumThreads()} threads"
+        f"{cv2.getNumThreads()} threads; CPU = process time over all threads"
     )
-    print(f"  MOG2 apply                {m * 1e3:8.2f} ms")
+    print(f"  MOG2 apply                {m * 1e3:8.2f} ms  (CPU {m_cpu * 1e3:6.2f} ms)")
     print(
-        f"  ViBe detector (all steps) {v * 1e3:8.2f} ms  = MOG2 / ViBe {m / v:5.2f} (target >= 1)"
+        f"  ViBe detector (all steps) {v * 1e3:8.2f} ms  (CPU {v_cpu * 1e3:6.2f} ms)"
+        f"  = MOG2 / ViBe {m / v:5.2f} (target >= 1; per frame p10-p90 {lo:.2f}-{hi:.2f})"
     )
 
 

@@ -434,6 +434,10 @@ class Associator:
         self.focal = np.array([c.focal_px for c in self.cameras], dtype=np.float64)
         self.stats = AssociationStats()
         self._cos_parallax = math.cos(math.radians(self.params.min_parallax_deg))
+        # A point is within the reprojection gate of a ray when f * sin(angle) <= gate.
+        self._cos2_gate = np.maximum(
+            1.0 - (self.params.reprojection_gate_px / self.focal) ** 2, 0.0
+        )
         self._pair_ok, self._partner_rank = self._seed_pair_table()
         self.bank = CameraBank.of(self.cameras)
         self._pair_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
@@ -459,33 +463,26 @@ class Associator:
         )
         preds = preds[np.isfinite(preds).all(axis=1)]
         X = np.concatenate([seed_points, preds])
-        force = np.concatenate([seeds, np.full((preds.shape[0], 4), -1, np.int64)])
         self.stats.seeds = int(X.shape[0])
         if X.shape[0] == 0:
             return Observations.empty(frameset.stamp)
-        views, X, rms = self._grow(view, X, force, preds)
-        n_views = (views >= 0).sum(axis=1)
+        views, X, rms, n_views = self._grow(view, X, seeds, preds)
         predicted = np.zeros(X.shape[0], bool)
         if preds.shape[0]:
-            d = np.linalg.norm(X[:, None, :] - preds[None, :, :], axis=2)
-            predicted = d.min(axis=1) <= p.prediction_radius
+            predicted = _nearest_sq(X, preds) <= p.prediction_radius**2
         need_unpredicted = min(p.min_views, view.n)
         need = np.where(predicted, min(p.min_views_predicted, need_unpredicted), need_unpredicted)
-        ok = (n_views >= need) & (rms <= p.reprojection_gate_px) & np.isfinite(X).all(axis=1)
-        ok &= self._in_range(view, X)
-        if not ok.any():
+        # rms is infinite where the rays fix no point.
+        ok = (n_views >= need) & (rms <= p.reprojection_gate_px)
+        if p.max_range > 0:
+            ok &= self._in_range(view, X)
+        keep = np.flatnonzero(ok)
+        if keep.size == 0:
             return Observations.empty(frameset.stamp)
-        views, n_views, rms, predicted, need = (
-            views[ok],
-            n_views[ok],
-            rms[ok],
-            predicted[ok],
-            need[ok],
-        )
         # Seeds that grew into the same set of views are one candidate.
-        first = _unique_rows(views, index=True)
+        keep = keep[_unique_rows(views[keep], index=True)]
         views, n_views, rms, predicted, need = (
-            a[first] for a in (views, n_views, rms, predicted, need)
+            a[keep] for a in (views, n_views, rms, predicted, need)
         )
         self.stats.candidates = int(views.shape[0])
         group, slot, det, pred = self._select(view, views, n_views, rms, predicted, need)
@@ -512,16 +509,8 @@ class Associator:
                 det = det.select(np.argsort(-det.area, kind="stable")[:cap])
             found.append((i, det.uv))
         if not found:
-            return _Views(
-                np.zeros(0, np.int64),
-                np.zeros(0, np.int64),
-                np.zeros((0, 0, 3)),
-                np.zeros((0, 0, 2)),
-                np.zeros((0, 3)),
-                np.zeros(0),
-                np.zeros((3, 1)),
-                np.zeros((1, 0), np.int64),
-            )
+            empty = np.zeros(0, np.int64)
+            return self._views(empty, empty, empty, np.zeros((0, 2)), np.zeros((0, 3)))
         # In camera order; all cameras' detections undistorted in one call
         # (camera.CameraBank), then scattered into the zero-padded per-camera slots.
         found.sort(key=lambda f: f[0])
@@ -539,59 +528,75 @@ class Associator:
             present = np.flatnonzero(np.bincount(cam, minlength=len(self.cameras)))
             slot = np.searchsorted(present, cam)
             count = np.bincount(slot, minlength=present.size)
+        return self._views(present, count, slot, uv, rays)
+
+    def _views(self, present, count, slot, uv, rays) -> _Views:
+        """The zero-padded per-camera layout of ``rays`` (M, 3) and ``uv`` sorted by ``slot``."""
+        n = present.size
+        nmax = int(count.max()) if uv.shape[0] else 0
+        # Where each sighting goes in the flat (n * nmax) layout: its rank within its
+        # camera plus the camera's row offset.
         start = np.cumsum(count) - count
-        pos = np.arange(cam.size) - start[slot]
-        nmax = int(count.max()) if cam.size else 0
-        R = np.zeros((present.size, nmax, 3))
-        UV = np.zeros((present.size, nmax, 2))
-        R[slot, pos] = rays
-        UV[slot, pos] = uv
+        flat = np.arange(uv.shape[0]) + (np.arange(n) * nmax - start)[slot]
+        table = np.zeros((n * nmax + 1, 3))  # the rays, then one zero ray for missing views
+        table[flat] = rays
+        nan_rays = np.full((n * nmax, 3), np.nan)
+        nan_rays[flat] = rays
+        UV = np.zeros((n * nmax, 2))
+        UV[flat] = uv
+        R = table[:-1].reshape(n, nmax, 3)
         return _Views(
-            present, count, R, UV, self.centers[present], self.focal[present], *_flat_rays(R)
+            present,
+            count,
+            R,
+            UV.reshape(n, nmax, 2),
+            self.centers[present],
+            self.focal[present],
+            np.ascontiguousarray(R.transpose(0, 2, 1)),
+            nan_rays.reshape(n, nmax, 3),
+            table,
+            np.arange(n, dtype=np.int64)[None, :] * nmax,
+            self._cos2_gate[present],
         )
 
     def _pair_seeds(self, v: _Views) -> tuple[np.ndarray, np.ndarray]:
         """Gated Hungarian matches of every camera pair: rows (slot_a, det_a, slot_b, det_b),
         and their seed points (S, 3), the midpoints of the two rays' closest approach."""
         p = self.params
-        ia, ib = self._pairs(v.cams)
+        ia, ib, tx, fa, fb = self._pairs(v.cams)
         if ia.size == 0:
             return np.zeros((0, 4), np.int64), np.zeros((0, 3))
-        t = v.centers[ib] - v.centers[ia]  # (Q, 3) baselines
-        Ra, Rb = v.rays[ia], v.rays[ib]  # (Q, N, 3) copies
-        # Padding rays (zero) would have a zero triple product and pass any gate: as
-        # NaN they fail every comparison below.
-        slots = np.arange(v.rays.shape[1])
-        Ra[slots[None, :] >= v.count[ia][:, None]] = np.nan
-        Rb[slots[None, :] >= v.count[ib][:, None]] = np.nan
-        na = _cross(t[:, None, :], Ra)
-        nb = _cross(t[:, None, :], Rb)
+        # Padding rays are NaN: their products fail every comparison below.
+        Ra, Rb = v.nan_rays[ia], v.nan_rays[ib]  # (Q, N, 3) copies
+        na = Ra @ tx  # (Q, N, 3) t x a, the normals of a's epipolar planes
+        nb = Rb @ tx
         triple = na @ np.transpose(Rb, (0, 2, 1))  # (Q, N, N) t . (a x b)
         np.abs(triple, out=triple)  # in place: the (Q, N, N) arrays are the big ones
         la = np.sqrt(np.einsum("qnk,qnk->qn", na, na))
         lb = np.sqrt(np.einsum("qnk,qnk->qn", nb, nb))
         # Eq. 5 on the viewing sphere (epipolar_cost_sphere); sin = angle to 1e-5
         # relative within any usable gate, so the arcsine is left out here.
-        wa = v.focal[ib][:, None] / np.where(la > 0, la, 1.0)
-        wb = v.focal[ia][:, None] / np.where(lb > 0, lb, 1.0)
+        la = np.where(la > 0, la, 1.0)  # padding (NaN) too: excluded by its triple
+        lb = np.where(lb > 0, lb, 1.0)
         gate = p.epipolar_gate_px
         N = triple.shape[2]
         if p.epipolar_metric == "image":
             cost = self._image_cost(v, ia, ib, triple.shape)
             flat = np.flatnonzero(cost <= gate)
         else:
-            # The cost triple (wa_i + wb_j) is within the gate only where triple is
-            # within gate / (min wa + min wb) of its pair: that one comparison over
-            # the (Q, N, N) products picks the few candidates whose cost is formed
-            # (loosened by 1e-9 so that rounding cannot lose one).
-            bound = gate / (wa.min(axis=1) + wb.min(axis=1)) * (1.0 + 1e-9)
-            flat = np.flatnonzero(triple <= bound[:, None, None])
+            # The cost triple (wa_i + wb_j), wa = fb / la, wb = fa / lb, is within the
+            # gate only where triple is within gate / (min wa + min wb) of its pair:
+            # that one comparison over the (Q, N, N) products picks the few
+            # candidates whose cost is formed (loosened by 1e-9 so that rounding
+            # cannot lose one). min wa = fb / max la: division is monotonic.
+            bound = gate / (fb / la.max(axis=1) + fa / lb.max(axis=1))
+            flat = np.flatnonzero(triple <= (bound * (1.0 + 1e-9))[:, None, None])
         q, ij = np.divmod(flat, N * N)
         i, j = np.divmod(ij, N)
         if p.epipolar_metric == "image":
             c = cost[q, i, j]
         else:
-            c = triple[q, i, j] * (wa[q, i] + wb[q, j])
+            c = triple[q, i, j] * (fb[q] / la[q, i] + fa[q] / lb[q, j])
         ok = c <= gate
         q, i, j, c = q[ok], i[ok], j[ok], c[ok]
         if q.size == 0:
@@ -630,15 +635,25 @@ class Associator:
             ok[i, rank[i] if k == 0 else rank[i, :k]] = True
         return ok | ok.T, rank
 
-    def _pairs(self, cams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Seeding pairs among the cameras present (slot indices), every camera in at least one."""
+    def _pairs(self, cams: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Seeding pairs among the cameras present (slot indices), every camera in at least one,
+        with each pair's ``[t]_x^T`` (Q, 3, 3) for ``t = C_b - C_a`` (``a @ tx = t x a``) and
+        the focal lengths of its cameras a and b (Q,)."""
         key = cams.tobytes()
         hit = self._pair_cache.get(key)
         if hit is None:
             # A rig has few distinct sets of cameras present: computed once each.
             if len(self._pair_cache) >= 256:
                 self._pair_cache.clear()
-            hit = self._pair_cache[key] = self._pairs_of(cams)
+            ia, ib = self._pairs_of(cams)
+            t = self.centers[cams[ib]] - self.centers[cams[ia]]
+            tx = np.zeros((ia.size, 3, 3))
+            # (a @ tx)_j = sum_k a_k tx[k, j] = (t x a)_j.
+            tx[:, 1, 0], tx[:, 2, 0] = -t[:, 2], t[:, 1]
+            tx[:, 0, 1], tx[:, 2, 1] = t[:, 2], -t[:, 0]
+            tx[:, 0, 2], tx[:, 1, 2] = -t[:, 1], t[:, 0]
+            hit = (ia, ib, tx, self.focal[cams[ia]], self.focal[cams[ib]])
+            self._pair_cache[key] = hit
         return hit
 
     def _pairs_of(self, cams: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -670,107 +685,93 @@ class Associator:
             cost[q, :na, :nb] = np.where(np.isfinite(e), e, np.inf)
         return cost
 
-    def _search(self, v: _Views, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest detection to each point's reprojection in every camera: (index, error px), (S, n)."""
+    def _search(self, v: _Views, X: np.ndarray) -> np.ndarray:
+        """Per point and camera, the detection nearest the point's reprojection if it is
+        within the reprojection gate, else -1: (S, n). NaN points find nothing.
+
+        The gate ``f * sin(angle) <= gate`` is tested as ``cos^2 >= 1 - (gate / f)^2`` on
+        the unnormalised dot product (``dot * |dot| > cos^2 * |V|^2``, which also asks
+        the point to be in front): no square root, no division, no error array.
+        """
         V = X[None, :, :] - v.centers[:, None, :]  # (n, S, 3)
-        r = np.sqrt(np.einsum("nsk,nsk->ns", V, V))
-        # Dot products with the unnormalised V: the best ray per (camera, seed) is the
-        # same, and only the best ones are divided by the range.
-        dots = V @ np.transpose(v.rays, (0, 2, 1))  # (n, S, N); padding rays give 0
-        best = np.argmax(dots, axis=2)
+        dots = V @ v.rays_T  # (n, S, N); padding rays give 0
+        best = dots.argmax(axis=2)
         N = dots.shape[2]
-        bc = dots.reshape(-1)[np.arange(best.size) * N + best.reshape(-1)].reshape(best.shape)
-        bc /= np.where(r > 0, r, 1.0)
-        err = v.focal[:, None] * np.sqrt(np.maximum(1.0 - bc**2, 0.0))
-        err[bc <= 0] = np.inf
-        return best.T, err.T
+        top = dots.reshape(-1)[np.arange(0, best.size * N, N) + best.reshape(-1)].reshape(
+            best.shape
+        )
+        r2 = np.einsum("nsk,nsk->ns", V, V)
+        found = top * np.abs(top) > v.cos2_gate[:, None] * r2
+        return np.where(found, best, -1).T
 
-    def _solve(self, v: _Views, views: np.ndarray) -> np.ndarray:
-        """Least-squares intersection of each group's rays: ``sum (I - d d^T) X = sum (I - d d^T) C``."""
+    def _solve(self, v: _Views, views: np.ndarray):
+        """Least-squares intersection of each group's rays: ``sum (I - d d^T) X = sum (I - d d^T) C``.
+
+        Returns the points (S, 3) (NaN where the rays do not fix one), whether they
+        are fixed (S,), the views' rays (S, n, 3) (zero for missing views) and the
+        view counts (S,). The 3x3 systems are solved by their adjugate, all at once
+        on flat (S, 9) arrays: a dozen NumPy calls whatever S, far fewer than batched
+        LAPACK or per-entry arithmetic takes on the few tiny systems of a frame set.
+        """
         m = views >= 0  # (S, n)
-        # Each view's ray component by component, (S, n) each; missing views get the
-        # zero ray past the end of the flat table.
-        flat = np.where(m, views + v.row_start, v.rays_t.shape[1] - 1)
-        d0, d1, d2 = v.rays_t[0][flat], v.rays_t[1][flat], v.rays_t[2][flat]
-        # The six entries of the symmetric A and the adjugate solve, elementwise over
-        # the seeds: far cheaper than batched 3x3 matmuls and LAPACK on ~100 tiny systems.
-        k = m.sum(axis=1).astype(np.float64)
-        a00 = k - (d0 * d0).sum(axis=1)
-        a11 = k - (d1 * d1).sum(axis=1)
-        a22 = k - (d2 * d2).sum(axis=1)
-        a01 = -(d0 * d1).sum(axis=1)
-        a02 = -(d0 * d2).sum(axis=1)
-        a12 = -(d1 * d2).sum(axis=1)
-        C = v.centers
-        dc = d0 * C[:, 0] + d1 * C[:, 1] + d2 * C[:, 2]  # (S, n)
-        mc = m.astype(np.float64) @ C  # (S, 3) sum of the views' centres
-        b0 = mc[:, 0] - (d0 * dc).sum(axis=1)
-        b1 = mc[:, 1] - (d1 * dc).sum(axis=1)
-        b2 = mc[:, 2] - (d2 * dc).sum(axis=1)
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        det = a00 * c00 + a01 * c01 + a02 * c02
+        D = v.table[np.where(m, views + v.row_start, v.table.shape[0] - 1)]  # (S, n, 3)
+        k = m.sum(axis=1)
+        A = k[:, None] * _EYE9 - np.einsum("sni,snj->sij", D, D).reshape(-1, 9)
+        dc = np.einsum("snk,nk->sn", D, v.centers)
+        b = m.astype(np.float64) @ v.centers - np.einsum("sn,snk->sk", dc, D)
+        # Cofactors of the symmetric A (flat, row-major): adj(A) = cof(A)^T = cof(A).
+        cof = A[:, _COF[0]] * A[:, _COF[1]] - A[:, _COF[2]] * A[:, _COF[3]]
+        det = np.einsum("si,si->s", A[:, :3], cof[:, :3])
         good = det > 1e-9
-        inv = 1.0 / np.where(good, det, 1.0)
-        c12 = a01 * a02 - a00 * a12
-        X = np.empty((views.shape[0], 3))
-        X[:, 0] = (c00 * b0 + c01 * b1 + c02 * b2) * inv
-        X[:, 1] = (c01 * b0 + (a00 * a22 - a02 * a02) * b1 + c12 * b2) * inv
-        X[:, 2] = (c02 * b0 + c12 * b1 + (a00 * a11 - a01 * a01) * b2) * inv
+        X = np.einsum("sij,sj->si", cof.reshape(-1, 3, 3), b) / np.where(good, det, 1.0)[:, None]
         X[~good] = np.nan
-        return X
+        return X, good, D, k
 
-    def _grow(self, v: _Views, X: np.ndarray, force: np.ndarray, preds: np.ndarray):
+    def _grow(self, v: _Views, X: np.ndarray, seeds: np.ndarray, preds: np.ndarray):
         """Views within the reprojection gate join each seed; solve; look once more.
+
+        ``X``: the points of the pair ``seeds`` (rows slot_a, det_a, slot_b, det_b),
+        then the predictions ``preds``.
 
         Seeds that found no view beyond their own pair and have no track near
         them are dropped after the first look: solving the same two rays again
         cannot find them more, and they are most of the seeds in clutter.
         """
         p = self.params
-        gate = p.reprojection_gate_px
-        idx, err = self._search(v, X)
-        views = np.where(err <= gate, idx, -1)
-        seeded = np.flatnonzero(force[:, 0] >= 0)
-        views[seeded, force[seeded, 0]] = force[seeded, 1]
-        views[seeded, force[seeded, 2]] = force[seeded, 3]
+        r2 = p.prediction_radius**2
+        views = self._search(v, X)
+        seeded = np.arange(seeds.shape[0])
+        views[seeded, seeds[:, 0]] = seeds[:, 1]
+        views[seeded, seeds[:, 2]] = seeds[:, 3]
         need = min(p.min_views, v.n)
         # A pair seed that found nothing beyond its own two views has, as its
         # least-squares point, the seed point itself (the midpoint of the two rays'
         # closest approach): the prediction test below is made on it now, so the
         # clutter seeds are dropped before anything is solved for them.
-        n_views = (views >= 0).sum(axis=1)
-        lone = (n_views < need) & (n_views == 2) & (force[:, 0] >= 0)
-        if lone.any():
-            keep = ~lone
+        if need > 2:
+            lone = (views >= 0).sum(axis=1) == 2
+            lone[seeds.shape[0] :] = False  # the predictions' own seeds stay
             if preds.shape[0]:
-                d = np.linalg.norm(X[lone, None, :] - preds[None, :, :], axis=2)
-                keep[lone] = d.min(axis=1) <= p.prediction_radius
-            views = views[keep]
+                lone[lone] = ~(_nearest_sq(X[lone], preds) <= r2)
+            views = views[~lone]
         views = _unique_rows(views)  # the pairs of one UAV agree from here on
-        X = self._solve(v, views)
-        few = (views >= 0).sum(axis=1) < need
-        if few.any() and preds.shape[0]:
-            d = np.linalg.norm(X[few, None, :] - preds[None, :, :], axis=2)
-            few[few] = ~(d.min(axis=1) <= p.prediction_radius)
-        views, X = views[~few], X[~few]
-        finite = np.isfinite(X).all(axis=1)
-        idx, err = self._search(v, np.where(finite[:, None], X, 0.0))
-        views = np.where((err <= gate) & finite[:, None], idx, -1)
-        X = self._solve(v, views)
-        finite = np.isfinite(X).all(axis=1)
-        # Errors of the chosen views only (no search needed any more).
-        m = views >= 0
-        d = v.rays[np.arange(v.n)[None, :], np.where(m, views, 0)]  # (S, n, 3)
-        V = np.where(finite[:, None], X, 0.0)[:, None, :] - v.centers[None, :, :]
-        cos = np.einsum("snk,snk->sn", V, d) / np.maximum(np.linalg.norm(V, axis=2), 1e-12)
-        err = v.focal[None, :] * np.sqrt(np.maximum(1.0 - cos**2, 0.0))
-        err[cos <= 0] = np.inf
-        sq = np.where(m, err, 0.0) ** 2
-        rms = np.sqrt(sq.sum(axis=1) / np.maximum(m.sum(axis=1), 1))
-        rms[~finite] = np.inf
-        return views, X, rms
+        X, good, _, k = self._solve(v, views)
+        few = k < need
+        if few.any():
+            if preds.shape[0]:
+                few[few] = ~(_nearest_sq(X[few], preds) <= r2)
+            views, X = views[~few], X[~few]
+        views = self._search(v, X)
+        X, good, D, k = self._solve(v, views)
+        # Errors of the chosen views only (no search needed any more): f^2 sin^2 of
+        # each view's angle, infinite behind the camera or without a point.
+        V = X[:, None, :] - v.centers[None, :, :]  # (S, n, 3)
+        dot = np.einsum("snk,snk->sn", V, D)
+        rr = np.maximum(np.einsum("snk,snk->sn", V, V), 1e-300)
+        sq = np.where(dot > 0, v.focal**2 * np.maximum(1.0 - dot * dot / rr, 0.0), np.inf)
+        rms = np.sqrt(np.where(views >= 0, sq, 0.0).sum(axis=1) / np.maximum(k, 1))
+        rms[~good] = np.inf
+        return views, X, rms, k
 
     def _in_range(self, v: _Views, X: np.ndarray) -> np.ndarray:
         p = self.params
@@ -834,50 +835,57 @@ class _Views:
     uv: np.ndarray  # (n, N, 2) raw pixels
     centers: np.ndarray  # (n, 3)
     focal: np.ndarray  # (n,)
-    rays_t: np.ndarray  # (3, n * N + 1) the rays' components, flat, a zero ray last
-    row_start: np.ndarray  # (1, n) where each slot's rays start in rays_t (N apart)
+    rays_T: np.ndarray  # (n, 3, N) the rays transposed, for the reprojection search
+    nan_rays: np.ndarray  # (n, N, 3) the rays, NaN past count (fail every gate)
+    table: np.ndarray  # (n * N + 1, 3) the rays flat, then a zero ray for missing views
+    row_start: np.ndarray  # (1, n) where each slot's rays start in table (N apart)
+    cos2_gate: np.ndarray  # (n,) squared cosine of each camera's reprojection gate angle
 
     @property
     def n(self) -> int:
         return int(self.cams.shape[0])
 
 
-def _flat_rays(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``_Views.rays_t`` and ``row_start`` of zero-padded rays (n, N, 3)."""
-    n, N = R.shape[0], R.shape[1]
-    flat = np.zeros((3, n * N + 1))
-    flat[:, : n * N] = R.reshape(n * N, 3).T
-    return flat, np.arange(n, dtype=np.int64)[None, :] * N
+_EYE9 = np.eye(3).reshape(9)
+# Flat indices (a, b, c, d) of the cofactor ``A[a] A[b] - A[c] A[d]`` of each entry
+# of a row-major 3x3 matrix.
+_COF = np.array(
+    [
+        [4, 5, 3, 7, 8, 6, 1, 2, 0],
+        [8, 6, 7, 2, 0, 1, 5, 3, 4],
+        [5, 3, 4, 8, 6, 7, 2, 0, 1],
+        [7, 8, 6, 1, 2, 0, 4, 5, 3],
+    ]
+)
+
+
+def _nearest_sq(X: np.ndarray, preds: np.ndarray) -> np.ndarray:
+    """Squared distance (S,) from each point to its nearest prediction (K >= 1, 3)."""
+    d = X[:, None, :] - preds[None, :, :]
+    return np.einsum("skd,skd->sk", d, d).min(axis=1)
 
 
 def _unique_rows(a: np.ndarray, index: bool = False) -> np.ndarray:
-    """The distinct rows of an int array (or, with ``index``, where they first occur)."""
-    lo, hi = (int(a.min()), int(a.max())) if a.size else (0, 0)
-    base = hi - lo + 1
+    """The distinct rows of an int array >= -1 (or, with ``index``, where they first occur)."""
+    base = int(a.max()) + 2 if a.size else 1
     if a.shape[1] * math.log2(max(base, 2)) < 62:
         # Rows as one integer each (digits in base ``base``): sorting int64 keys is
         # several times faster than sorting raw row bytes. (The distinct rows then
-        # come in another order; no caller depends on it.)
-        digits = (a - lo).astype(np.int64)
-        key = digits @ (base ** np.arange(a.shape[1], dtype=np.int64))
+        # come in key order; no caller depends on it.)
+        key = (a + 1) @ (base ** np.arange(a.shape[1], dtype=np.int64))
     else:
         key = (
             np.ascontiguousarray(a).view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
         )
-    _, first = np.unique(key, return_index=True)
+    # np.unique(key, return_index=True) without its overhead: a stable sort keeps
+    # the first occurrence of each key first.
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    new = np.empty(sk.shape[0], bool)
+    new[:1] = True
+    np.not_equal(sk[1:], sk[:-1], out=new[1:])
+    first = order[new]
     return first if index else a[first]
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` over the last axis with broadcasting, without its axis-juggling overhead."""
-    return np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
 
 
 def _closest_approach(Ca, da, Cb, db) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

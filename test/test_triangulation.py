@@ -359,3 +359,67 @@ def test_no_sightings_give_an_empty_result():
         runway_cameras(2, [100, 0, 10]), np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2))
     )
     assert len(tri) == 0 and tri.residuals.shape == (0, 2)
+
+
+def mixed_frame_set(cams, rng, n_points: int = 12):
+    """A frame set's worth of points: pixel noise, missed views, a false view and a
+    point behind the rig (the cases the solver's masks and statuses handle)."""
+    aim = np.array([300.0, 0.0, 30.0])
+    X = aim + rng.normal(0.0, 20.0, (n_points, 3))
+    X[-1] = [-400.0, 0.0, 30.0]  # behind the cameras, which look down the runway
+    point, camera, uv = sightings(cams, X)
+    uv = uv + rng.normal(0.0, 0.5, uv.shape)
+    uv[point == 0] += [40.0, -25.0] * (camera[point == 0] == 1)[:, None]  # one false view
+    keep = np.isfinite(uv).all(axis=1) & ~((point == 1) & (camera >= 2))  # point 1: two views
+    uv[~np.isfinite(uv)] = 0.0
+    return point[keep], camera[keep], uv[keep], n_points
+
+
+@pytest.mark.parametrize("rig", ["runway", "fisheye"])
+def test_the_masked_lm_of_small_batches_gives_the_compacting_lm_results(rig):
+    from uav_camera_array import triangulation as T
+
+    cams = runway_cameras(4, [300, 0, 30]) if rig == "runway" else fisheye_ring(4)
+    rng = np.random.default_rng(5)
+    point, camera, uv, P = mixed_frame_set(cams, rng)
+    for max_iterations in (1, 2, 20):  # 1 and 2: points stop unconverged, with masks in play
+        params = TriangulationParams(max_iterations=max_iterations)
+        out = []
+        for method in ("_levenberg_marquardt_masked", "_levenberg_marquardt_compacting"):
+            prob = T._Problem(cams, point, camera, uv, P, 0.5)
+            pts = np.arange(P)
+            obs = prob.select(np.ones(point.size, bool))
+            X0 = prob.dlt(pts, obs, prob.point[obs])
+            X0[2] = np.nan  # a point without a start value
+            start = np.isfinite(X0).all(axis=1)
+            res = getattr(prob, method)(obs, prob.point[obs], X0, start, params)
+            out.append((*res, prob.res.copy(), prob.fresh.copy()))
+        for a, b in zip(*out):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_small_batch_solves_agree_with_the_large_batch_closed_forms(monkeypatch):
+    """Below _SMALL_BATCH points the 3x3 algebra goes through LAPACK and einsum: the
+    same solution to rounding, statuses and view choices identical."""
+    from uav_camera_array import triangulation as T
+
+    cams = runway_cameras(4, [300, 0, 30])
+    point, camera, uv, P = mixed_frame_set(cams, np.random.default_rng(6))
+    small = triangulate(cams, point, camera, uv, n_points=P, sigma_px=0.5)
+    monkeypatch.setattr(T, "_SMALL_BATCH", 0)
+    large = triangulate(cams, point, camera, uv, n_points=P, sigma_px=0.5)
+    np.testing.assert_array_equal(small.status, large.status)
+    np.testing.assert_array_equal(small.inlier, large.inlier)
+    assert list(small.status[:2]) == [OK, OK] and small.status[-1] != OK
+    assert not small.inlier[(point == 0) & (camera == 1)].any()  # the false view found
+    np.testing.assert_allclose(small.points, large.points, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(small.covariance, large.covariance, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(small.rms, large.rms, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(small.residuals, large.residuals, rtol=0, atol=1e-8)
+    H = np.stack([np.eye(3), np.diag([1.0, 1.0, 0.0])])  # one singular system
+    x = T._solve_spd(H, np.ones((2, 3)))
+    np.testing.assert_array_equal(x[0], np.ones(3))
+    assert np.isfinite(x[1]).all() or np.isnan(x[1]).all()
+    inv = T._inverse_3x3(H)
+    np.testing.assert_array_equal(inv[0], np.eye(3))
+    assert np.isnan(inv[1]).all()

@@ -361,6 +361,10 @@ _SPARSE_SUM_ROWS = 2048  # above this many sightings the sparse product wins
 # Above this many sightings, per-camera model calls on slices beat CameraBank's
 # per-row gathers (a frame set has tens; an offline log tens of thousands).
 _PER_CAMERA_ROWS = 2048
+# Up to this many points per batch, the 3x3 solves, inverses and quadratic forms go
+# to LAPACK / einsum: one call each, against the ~40 elementwise calls of the closed
+# forms, which only win once their per-call cost is spread over hundreds of points.
+_SMALL_BATCH = 64
 
 
 def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -383,43 +387,55 @@ def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
         return np.asarray(S @ values.reshape(L, k)).reshape((n,) + tail)
     # (k, L) layout: the callers' column arrays are usually that already (a transposed view).
     cols = values.reshape(L, k).T
-    bins = (index[None, :] + n * np.arange(k)[:, None]).reshape(-1)
-    out = np.bincount(bins, cols.reshape(-1), minlength=n * k)
+    out = np.bincount(_bins(index, n, k), cols.reshape(-1), minlength=n * k)
     return out.reshape(k, n).T.reshape((n,) + tail)
 
 
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+# The same pairs as index arrays (rows i and j of each product), where on the
+# diagonal among the six, and which of the six fills each entry of a 3x3 matrix:
+# whole blocks of rows in one call each instead of one call per entry.
+_UI = np.array([i for i, _ in _UPPER])
+_UJ = np.array([j for _, j in _UPPER])
+_UDIAG = np.array([m for m, (i, j) in enumerate(_UPPER) if i == j])
+_SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
 def _normal_equations(
-    local: np.ndarray, J: np.ndarray, r: np.ndarray | None, n: int
+    local: np.ndarray, J: np.ndarray, r: np.ndarray | None, n: int, bins: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Per-point ``J^T J`` (n, 3, 3) and ``J^T r`` (n, 3) summed over sightings.
 
     Only the six distinct entries of the symmetric matrix are formed and summed
     (elementwise products; batched small matmuls are much slower in NumPy).
+    ``bins``: :func:`_bins` of ``local`` for the nine sums with ``r`` (six
+    without), when the caller reuses them over iterations.
     """
     # Work on (2, 3, L) and (2, L) copies: products of strided columns of the
     # (L, 2, 3) layout are several times slower than of contiguous rows.
     Jt = np.ascontiguousarray(J.transpose(1, 2, 0))
     a, b = Jt[0], Jt[1]
-    k = 6 if r is None else 9
-    cols = np.empty((k, J.shape[0]))
-    for m, (i, j) in enumerate(_UPPER):
-        np.multiply(a[i], a[j], out=cols[m])
-        cols[m] += b[i] * b[j]
+    L = J.shape[0]
+    cols = np.empty((6 if r is None else 9, L))
+    np.multiply(a[_UI], a[_UJ], out=cols[:6])
+    cols[:6] += b[_UI] * b[_UJ]
     if r is not None:
         rt = np.ascontiguousarray(r.T)
-        for i in range(3):
-            np.multiply(a[i], rt[0], out=cols[6 + i])
-            cols[6 + i] += b[i] * rt[1]
-    u = _segment_sum(local, cols.T, n)
-    H = np.empty((n, 3, 3))
-    for m, (i, j) in enumerate(_UPPER):
-        H[:, i, j] = u[:, m]
-        H[:, j, i] = u[:, m]
+        np.multiply(a, rt[0], out=cols[6:])
+        cols[6:] += b * rt[1]
+    if bins is None:
+        u = _segment_sum(local, cols.T, n)
+    else:
+        u = np.bincount(bins, cols.reshape(-1), minlength=cols.size // L * n).reshape(-1, n).T
+    # C order, as the per-entry stores made it: einsum's sums depend on the layout.
+    H = np.ascontiguousarray(u[:, _SYM]).reshape(n, 3, 3)
     g = u[:, 6:9] if r is not None else None
     return H, g
+
+
+def _bins(index: np.ndarray, n: int, k: int) -> np.ndarray:
+    """Bins of :func:`_segment_sum`'s bincount for ``k`` columns of rows ``index`` into ``n``."""
+    return (index[None, :] + n * np.arange(k)[:, None]).reshape(-1)
 
 
 def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -428,7 +444,10 @@ def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _quadratic(x: np.ndarray, H: np.ndarray) -> np.ndarray:
-    """Batched ``x^T H x`` for (K, 3) and (K, 3, 3), written out (faster than einsum)."""
+    """Batched ``x^T H x`` for (K, 3) and (K, 3, 3), written out (faster than einsum
+    for large batches; einsum's single call is faster for a frame set's few points)."""
+    if x.shape[0] <= _SMALL_BATCH:
+        return np.einsum("ki,kij,kj->k", x, H, x)
     Hx = H[:, :, 0] * x[:, 0, None] + H[:, :, 1] * x[:, 1, None] + H[:, :, 2] * x[:, 2, None]
     return _rowdot(Hx, x)
 
@@ -440,8 +459,20 @@ def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
     diagonal) are solved in closed form by the adjugate, elementwise over the
     batch and several times faster than LAPACK on 3x3 stacks; the rest go to
     ``np.linalg.solve``, with the pseudo-inverse if one of them is exactly
-    singular. Non-finite systems give NaN rows.
+    singular. Batches of at most ``_SMALL_BATCH`` systems all go to
+    ``np.linalg.solve`` (LU with partial pivoting, at least as accurate as the
+    adjugate), which there costs less than the closed form's elementwise calls.
+    Non-finite systems give NaN rows.
     """
+    if H.shape[0] <= _SMALL_BATCH:
+        try:
+            x = np.linalg.solve(H, b[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            pass  # an exactly singular system: the general path below handles it
+        else:
+            if not np.isfinite(x).all():
+                x[~np.isfinite(x).all(axis=1)] = np.nan  # LAPACK leaves some entries finite
+            return x
     inv, det = _adjugate_3x3(H)
     with np.errstate(invalid="ignore"):
         easy = det > 1e-10 * np.abs(H[:, 0, 0] * H[:, 1, 1] * H[:, 2, 2])
@@ -483,8 +514,14 @@ def _inverse_3x3(H: np.ndarray) -> np.ndarray:
     """Batched inverse of symmetric (K, 3, 3) matrices by the adjugate; NaN where singular.
 
     Written out elementwise: an order of magnitude faster than ``np.linalg.inv`` on
-    stacks of 3x3 matrices, and accurate to ``cond(H) * eps`` like it.
+    stacks of 3x3 matrices, and accurate to ``cond(H) * eps`` like it. Up to
+    ``_SMALL_BATCH`` matrices, ``np.linalg.inv`` itself is the cheaper call.
     """
+    if H.shape[0] <= _SMALL_BATCH:
+        try:
+            return np.linalg.inv(H)
+        except np.linalg.LinAlgError:
+            pass  # an exactly singular matrix: NaN for it from the adjugate below
     adj, det = _adjugate_3x3(H)
     with np.errstate(invalid="ignore", divide="ignore"):
         return adj * np.where(det != 0, 1.0 / det, np.nan)[:, None, None]
@@ -671,19 +708,14 @@ class _Problem:
         # outer products sum to the projector I - d d^T, so the view's block of
         # A^T A is [I, -C]^T (I - d d^T) [I, -C] = [[Pp, -Pp C], [-C^T Pp, C^T Pp C]].
         cols = np.empty((10, obs.size))
-        for m, (i, j) in enumerate(_UPPER):
-            np.multiply(d[i], -d[j], out=cols[m])
-            if i == j:
-                cols[m] += 1.0
+        np.multiply(d[_UI], -d[_UJ], out=cols[:6])
+        cols[_UDIAG] += 1.0
         dc = d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
-        for i in range(3):
-            np.subtract(c[i], d[i] * dc, out=cols[6 + i])  # rows of Pp C
+        np.subtract(c, d * dc, out=cols[6:9])  # rows of Pp C
         cols[9] = c[0] * cols[6] + c[1] * cols[7] + c[2] * cols[8]  # C^T Pp C
         sums = _segment_sum(local, cols.T, K)
-        M11 = np.empty((K, 3, 3))
-        for m, (i, j) in enumerate(_UPPER):
-            M11[:, i, j] = sums[:, m]
-            M11[:, j, i] = sums[:, m]
+        # C order, as _normal_equations makes H.
+        M11 = np.ascontiguousarray(sums[:, _SYM]).reshape(K, 3, 3)
         b = sums[:, 6:9]  # -m12, with m12 the upper right column of A^T A
         m22 = sums[:, 9]
         # Eq. 10, min ||A X|| with ||X|| = 1, is the eigenvector of the smallest
@@ -757,7 +789,25 @@ class _Problem:
         than ``step_tolerance_px`` (measured as ``sqrt(dX^T J^T J dX)``, which
         divided by sigma_px is the step in units of the point's own standard
         deviation), with the damping too small to be what keeps the step short.
+
+        Up to ``_SMALL_BATCH`` points (a frame set) this is
+        :meth:`_levenberg_marquardt_masked`, the same iteration with the same
+        results, else :meth:`_levenberg_marquardt_compacting`.
         """
+        if X0.shape[0] <= _SMALL_BATCH:
+            return self._levenberg_marquardt_masked(obs, local, X0, start, params)
+        return self._levenberg_marquardt_compacting(obs, local, X0, start, params)
+
+    def _levenberg_marquardt_compacting(
+        self,
+        obs: np.ndarray,
+        local: np.ndarray,
+        X0: np.ndarray,
+        start: np.ndarray,
+        params: TriangulationParams,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_levenberg_marquardt` for large batches: points leave the arrays as they
+        converge, so that the many iterations of a few slow points cost little."""
         K = X0.shape[0]
         X = X0.copy()
         converged = np.zeros(K, dtype=bool)
@@ -832,6 +882,102 @@ class _Problem:
                 accept[active],
                 np.maximum(lam[active] * 0.1, _LAMBDA_MIN),
                 np.minimum(lam[active] * 10.0, _LAMBDA_MAX),
+            )
+        self._store(obs, r)
+        converged |= loose & start & ~behind
+        converged &= np.all(np.isfinite(X), axis=1)
+        return X, converged, behind, H_out, h_fresh, cost
+
+    def _levenberg_marquardt_masked(
+        self,
+        obs: np.ndarray,
+        local: np.ndarray,
+        X0: np.ndarray,
+        start: np.ndarray,
+        params: TriangulationParams,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_levenberg_marquardt` for small batches, with the same results.
+
+        At a frame set's few points the iteration costs the number of NumPy
+        calls, not their size: every point stays in the arrays, a point that has
+        left takes zero steps (its projections, hence its residuals, stay
+        exactly what they were) and masks replace the gathers of the compacting
+        version. Every per-point quantity is computed as there.
+        """
+        K = X0.shape[0]
+        X = X0.copy()
+        converged = np.zeros(K, dtype=bool)
+        loose = np.zeros(K, dtype=bool)
+        lam = np.full(K, params.initial_damping)
+        H_out = np.full((K, 3, 3), np.nan)
+        h_fresh = np.zeros(K, dtype=bool)
+        if not start.all():
+            keep = start[local]
+            obs, local = obs[keep], local[keep]
+        r, J = self.project(obs, X[local])
+        cost = np.bincount(local, _rowdot(r, r), minlength=K)
+        # As in the compacting version: a DLT point behind a pinhole camera is not refined.
+        behind = start & ~np.isfinite(cost)
+        active = start & ~behind
+        if behind.any():
+            keep = ~behind[local]
+            obs, local, r, J = obs[keep], local[keep], r[keep], J[keep]
+        bins = _bins(local, K, 9)  # the sightings stay the same: one set of sum bins
+        eye = np.eye(3)
+        n_active = int(np.count_nonzero(active))
+        for _ in range(params.max_iterations):
+            if n_active == 0:
+                break
+            # ``every``: all points still iterating, the usual case, where no mask is needed.
+            every = n_active == K
+            H, g = _normal_equations(local, J, r, K, bins)
+            damped = H + (lam[:, None] * np.einsum("kii->ki", H))[:, :, None] * eye
+            if not every:
+                # Points that have left (or never started) solve a harmless identity system.
+                damped = np.where(active[:, None, None], damped, eye)
+            step_x = _solve_spd(damped, -g)
+            step = np.sqrt(np.maximum(_quadratic(step_x, H), 0.0))
+            small = lam <= 1.0
+            done = (step <= params.step_tolerance_px) & small
+            stuck = ~np.isfinite(step) | (lam >= _LAMBDA_MAX)
+            if every:
+                loose = (step <= _LOOSE_STEP_PX) & small
+                H_out = H
+            else:
+                done &= active
+                stuck &= active
+                np.copyto(loose, (step <= _LOOSE_STEP_PX) & small, where=active)
+                np.copyto(H_out, H, where=active[:, None, None])
+            converged |= done
+            h_fresh |= done
+            leave = done | stuck
+            n_leave = int(np.count_nonzero(leave))
+            if n_leave:
+                active &= ~leave
+                n_active -= n_leave
+                if n_active == 0:
+                    break
+            if n_active < K:
+                step_x[~active] = 0.0  # a point that has left stays where it is
+            r_new, J_new = self.project(obs, X[local] + step_x[local])
+            cost_new = np.bincount(local, _rowdot(r_new, r_new), minlength=K)
+            # A NaN cost (a step behind a pinhole camera) is never accepted.
+            accept = cost_new <= cost
+            if n_active == K and accept.all():
+                X += step_x
+                cost, r, J = cost_new, r_new, J_new
+                lam = np.maximum(lam * 0.1, _LAMBDA_MIN)
+                continue
+            accept &= active
+            np.add(X, step_x, out=X, where=accept[:, None])
+            np.copyto(cost, cost_new, where=accept)
+            take = accept[local]
+            np.copyto(r, r_new, where=take[:, None])
+            np.copyto(J, J_new, where=take[:, None, None])
+            lam = np.where(
+                accept,
+                np.maximum(lam * 0.1, _LAMBDA_MIN),
+                np.where(active, np.minimum(lam * 10.0, _LAMBDA_MAX), lam),
             )
         self._store(obs, r)
         converged |= loose & start & ~behind

@@ -485,10 +485,10 @@ class Associator:
             a[keep] for a in (views, n_views, rms, predicted, need)
         )
         self.stats.candidates = int(views.shape[0])
-        group, slot, det, pred = self._select(view, views, n_views, rms, predicted, need)
+        group, place, pred = self._select(view, views, n_views, rms, predicted, need)
         self.stats.groups = len(pred)
         self.stats.predicted = int(sum(pred))
-        return self._observations(frameset.stamp, view, group, slot, det)
+        return self._observations(frameset.stamp, view, group, place)
 
     # ------------------------------------------------------------------ steps
 
@@ -591,31 +591,32 @@ class Associator:
             # cannot lose one). min wa = fb / max la: division is monotonic.
             bound = gate / (fb / la.max(axis=1) + fa / lb.max(axis=1))
             flat = np.flatnonzero(triple <= (bound * (1.0 + 1e-9))[:, None, None])
-        q, ij = np.divmod(flat, N * N)
-        i, j = np.divmod(ij, N)
+        qi, j = np.divmod(flat, N)  # qi = q * N + i: the row's place in the (Q, N) arrays
+        q, i = np.divmod(qi, N)
+        qj = qi + (j - i)  # the column's place
         if p.epipolar_metric == "image":
-            c = cost[q, i, j]
+            c = cost.reshape(-1)[flat]
         else:
-            c = triple[q, i, j] * (fb[q] / la[q, i] + fa[q] / lb[q, j])
-        ok = c <= gate
-        q, i, j, c = q[ok], i[ok], j[ok], c[ok]
-        if q.size == 0:
-            return np.zeros((0, 4), np.int64), np.zeros((0, 3))
+            c = triple.reshape(-1)[flat] * (fb[q] / la.reshape(-1)[qi] + fa[q] / lb.reshape(-1)[qj])
         # Closest approach of the two rays: in front of both cameras, with enough
-        # parallax; its midpoint is the seed's point.
+        # parallax; its midpoint is the seed's point. (Formed for the few candidates
+        # just over the gate too: one filter for both tests.)
         sa, sb = ia[q], ib[q]
-        da, db = v.rays[sa, i], v.rays[sb, j]
+        da, db = v.table[sa * N + i], v.table[sb * N + j]
         Ca, Cb = v.centers[sa], v.centers[sb]
         lam_a, lam_b, cos = _closest_approach(Ca, da, Cb, db)
         lo = p.min_range
-        front = (lam_a > lo) & (lam_b > lo) & (np.abs(cos) < self._cos_parallax)
-        if not front.any():
+        ok = np.flatnonzero(
+            (c <= gate) & (lam_a > lo) & (lam_b > lo) & (np.abs(cos) < self._cos_parallax)
+        )
+        if ok.size == 0:
             return np.zeros((0, 4), np.int64), np.zeros((0, 3))
-        X = 0.5 * ((Ca + lam_a[:, None] * da) + (Cb + lam_b[:, None] * db))
-        q, i, j, c, X = q[front], i[front], j[front], c[front], X[front]
-        keep = _hungarian_by_pair(q, i, j, c, gate)
-        q, i, j, X = q[keep], i[keep], j[keep], X[keep]
-        return np.stack([ia[q], i, ib[q], j], axis=1).astype(np.int64), X
+        X = 0.5 * ((Ca[ok] + lam_a[ok, None] * da[ok]) + (Cb[ok] + lam_b[ok, None] * db[ok]))
+        keep = _hungarian_by_pair(qi[ok], qj[ok], c[ok], gate, ia.size * N)
+        ok = ok[keep]
+        seeds = np.empty((ok.size, 4), np.int64)
+        seeds[:, 0], seeds[:, 1], seeds[:, 2], seeds[:, 3] = sa[ok], i[ok], sb[ok], j[ok]
+        return seeds, X[keep]
 
     def _seed_pair_table(self) -> tuple[np.ndarray, np.ndarray]:
         """Which camera pairs seed groups, and every camera's partners by baseline (widest first).
@@ -786,43 +787,39 @@ class Associator:
 
         A group that shares detections with a better one keeps its other views if
         it still has enough of them (two UAVs merged into one blob in one camera).
-        Returns, per chosen sighting, its group, slot and detection index (groups
-        in choice order, slots ascending within a group), and each group's
-        predicted flag. A plain Python loop over a few candidates of at most 16
-        views: cheaper than NumPy calls on rows that short.
+        Returns, per chosen sighting, its group and its place ``slot * N + det`` in
+        the padded (n, N) layout (groups in choice order, slots ascending within a
+        group), and each group's predicted flag. A plain Python loop (and sort)
+        over a few candidates of at most 16 views: cheaper than NumPy calls on rows
+        that short.
         """
-        order = np.lexsort((rms, ~predicted, -n_views))
-        offsets = (np.cumsum(v.count) - v.count).tolist()
+        N = v.rays.shape[1]
+        rows = (views + np.arange(views.shape[1]) * N).tolist()  # flat places, < 0 missing
+        found = views.tolist()
+        nv, er, pr, nd = n_views.tolist(), rms.tolist(), predicted.tolist(), need.tolist()
+        # The stable sort of np.lexsort((rms, ~predicted, -n_views)).
+        order = sorted(range(len(rows)), key=lambda r: (-nv[r], not pr[r], er[r]))
         used: set[int] = set()
         out_g: list[int] = []
-        out_s: list[int] = []
-        out_d: list[int] = []
+        out_k: list[int] = []
         out_pred: list[bool] = []
-        for row, nd, pr in zip(
-            views[order].tolist(), need[order].tolist(), predicted[order].tolist()
-        ):
-            members = [(s, d) for s, d in enumerate(row) if d >= 0]
-            free = [(s, d) for s, d in members if offsets[s] + d not in used]
-            if len(free) < len(members) and len(free) < nd:
+        for r in order:
+            members = [k for k, d in zip(rows[r], found[r]) if d >= 0]
+            free = [k for k in members if k not in used]
+            if len(free) < len(members) and len(free) < nd[r]:
                 continue
-            g = len(out_pred)
-            for s, d in free:
-                used.add(offsets[s] + d)
-                out_g.append(g)
-                out_s.append(s)
-                out_d.append(d)
-            out_pred.append(bool(pr))
-        return (
-            np.array(out_g, np.int64),
-            np.array(out_s, np.int64),
-            np.array(out_d, np.int64),
-            out_pred,
-        )
+            used.update(free)
+            out_g.extend([len(out_pred)] * len(free))
+            out_k.extend(free)
+            out_pred.append(bool(pr[r]))
+        return np.array(out_g, np.int64), np.array(out_k, np.int64), out_pred
 
-    def _observations(self, stamp: float, v: _Views, group, slot, det) -> Observations:
+    def _observations(self, stamp: float, v: _Views, group, place) -> Observations:
         if group.size == 0:
             return Observations.empty(stamp)
-        return Observations(stamp, group, v.cams[slot], v.uv[slot, det])
+        return Observations(
+            stamp, group, v.cams[place // v.rays.shape[1]], v.uv.reshape(-1, 2)[place]
+        )
 
 
 @dataclass(frozen=True)
@@ -908,21 +905,19 @@ def _dense_rank(keys: np.ndarray, size: int) -> tuple[np.ndarray, int]:
 
 
 def _hungarian_by_pair(
-    q: np.ndarray, i: np.ndarray, j: np.ndarray, cost: np.ndarray, gate: float
+    rkey: np.ndarray, ckey: np.ndarray, cost: np.ndarray, gate: float, size: int
 ) -> np.ndarray:
-    """Which gated candidates (pair q, row i, column j) the per-pair Hungarian solutions keep.
+    """Which gated candidates the per-pair Hungarian solutions keep.
 
-    Candidates that share their row and column with no other candidate of their
-    pair (the usual case) are kept as they are. The contested ones of all pairs
-    go into one block-diagonal matrix -- rows are (pair, row) keys, columns
-    (pair, column) keys, so blocks share nothing and one ``linear_sum_assignment``
+    ``rkey`` / ``ckey``: each candidate's row and column as ``pair * N + index``,
+    in ``[0, size)``. Candidates that share their row and column with no other
+    candidate of their pair (the usual case) are kept as they are. The contested
+    ones of all pairs go into one block-diagonal matrix -- rows are row keys,
+    columns column keys, so blocks share nothing and one ``linear_sum_assignment``
     solves every pair's eq. 6 at once: most gated matches first, then the
     smallest total error.
     """
-    keep = np.ones(q.size, bool)
-    n = int(max(i.max(), j.max())) + 1
-    rkey, ckey = q * n + i, q * n + j
-    size = int(q.max()) * n + n
+    keep = np.ones(rkey.size, bool)
     sel = np.flatnonzero(
         (np.bincount(rkey, minlength=size)[rkey] > 1)
         | (np.bincount(ckey, minlength=size)[ckey] > 1)

@@ -552,7 +552,8 @@ class Associator:
             UV.reshape(n, nmax, 2),
             self.centers[present],
             self.focal[present],
-            np.ascontiguousarray(R.transpose(0, 2, 1)),
+            np.ascontiguousarray(table[:-1].T),
+            np.einsum("nbk,nk->nb", R, self.centers[present]).reshape(-1),
             nan_rays.reshape(n, nmax, 3),
             table,
             np.arange(n, dtype=np.int64)[None, :] * nmax,
@@ -690,20 +691,20 @@ class Associator:
         """Per point and camera, the detection nearest the point's reprojection if it is
         within the reprojection gate, else -1: (S, n). NaN points find nothing.
 
-        The gate ``f * sin(angle) <= gate`` is tested as ``cos^2 >= 1 - (gate / f)^2`` on
-        the unnormalised dot product (``dot * |dot| > cos^2 * |V|^2``, which also asks
-        the point to be in front): no square root, no division, no error array.
+        ``(X - C) . r = X . r - C . r``: one matrix product of the points with every
+        ray, less each ray's (per frame set) ``C . r``. The gate ``f * sin(angle) <=
+        gate`` is tested as ``cos^2 >= 1 - (gate / f)^2`` on the unnormalised dot
+        product (``dot * |dot| > cos^2 * |X - C|^2``, which also asks the point to be
+        in front): no square root, no division, no error array.
         """
-        V = X[None, :, :] - v.centers[:, None, :]  # (n, S, 3)
-        dots = V @ v.rays_T  # (n, S, N); padding rays give 0
-        best = dots.argmax(axis=2)
-        N = dots.shape[2]
-        top = dots.reshape(-1)[np.arange(0, best.size * N, N) + best.reshape(-1)].reshape(
-            best.shape
-        )
-        r2 = np.einsum("nsk,nsk->ns", V, V)
-        found = top * np.abs(top) > v.cos2_gate[:, None] * r2
-        return np.where(found, best, -1).T
+        S, n, N = X.shape[0], v.n, v.rays.shape[1]
+        dots = X @ v.rays_T  # (S, n * N); padding rays give 0
+        dots -= v.ray_c
+        best = dots.reshape(S, n, N).argmax(axis=2)
+        top = dots.reshape(-1)[np.arange(0, S * n * N, N) + best.reshape(-1)].reshape(S, n)
+        V = X[:, None, :] - v.centers[None, :, :]  # (S, n, 3)
+        r2 = np.einsum("snk,snk->sn", V, V)
+        return np.where(top * np.abs(top) > v.cos2_gate * r2, best, -1)
 
     def _solve(self, v: _Views, views: np.ndarray):
         """Least-squares intersection of each group's rays: ``sum (I - d d^T) X = sum (I - d d^T) C``.
@@ -832,7 +833,8 @@ class _Views:
     uv: np.ndarray  # (n, N, 2) raw pixels
     centers: np.ndarray  # (n, 3)
     focal: np.ndarray  # (n,)
-    rays_T: np.ndarray  # (n, 3, N) the rays transposed, for the reprojection search
+    rays_T: np.ndarray  # (3, n * N) the rays flat and transposed, for the reprojection search
+    ray_c: np.ndarray  # (n * N,) each ray's dot product with its camera's centre
     nan_rays: np.ndarray  # (n, N, 3) the rays, NaN past count (fail every gate)
     table: np.ndarray  # (n * N + 1, 3) the rays flat, then a zero ray for missing views
     row_start: np.ndarray  # (1, n) where each slot's rays start in table (N apart)

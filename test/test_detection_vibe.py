@@ -227,3 +227,28 @@ def test_update_is_conservative_random_and_propagates_to_one_neighbour():
     # a neighbour with 1/phi: about 2/phi of the pixels are written (binomial spread).
     expected = 2 * (h * w - 30 * 30) / det.params.subsampling
     assert abs(changed.sum() - expected) < 5 * np.sqrt(expected) + 2 * (h + w)
+
+
+def test_initialisation_picks_each_neighbour_uniformly_and_independently_per_sample():
+    h, w = 200, 300
+    yy, xx = np.indices((h, w))
+    # 7*dx + 3*dy differs mod 16 for the 9 cells of a 3x3 neighbourhood: a
+    # sample's value names the neighbour it came from.
+    img = (100 + (7 * xx + 3 * yy) % 16).astype(np.uint8)
+    det = VibeDetector(VibeParams(seed=5))
+    det.initialise(img)
+    inner = det.model[:, 1:-1, 1:-1].astype(np.int64) - img[1:-1, 1:-1]
+    code = {
+        (7 * dx + 3 * dy) % 16: 3 * (dy + 1) + (dx + 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+    }
+    lookup = np.full(16, -1)
+    lookup[list(code)] = list(code.values())
+    cell = lookup[inner % 16]
+    assert (cell >= 0).all()
+    # The samples read shifted windows of one table of picks: independent per
+    # pixel, but the frame's counts rest on about one image's worth of draws.
+    tol = 5 * np.sqrt(1 / 9 * 8 / 9 / (h * w))
+    share = np.bincount(cell.ravel(), minlength=9) / cell.size
+    assert np.abs(share - 1 / 9).max() < tol
+    # Two samples of a pixel pick the same neighbour as often as independent draws do.
+    assert abs((cell[:-1] == cell[1:]).mean() - 1 / 9) < tol

@@ -366,3 +366,75 @@ def test_the_image_plane_metric_finds_the_same_groups(cluttered):
         a, b = sphere.associate(fs), image.associate(fs)
         assert a.n_groups == b.n_groups
         np.testing.assert_array_equal(np.sort(a.uv, axis=0), np.sort(b.uv, axis=0))
+
+
+# --------------------------------------------------------------------------- internals
+
+
+def _one_view(cluttered):
+    """An associator and the padded views of one cluttered frame set (cameras of unequal counts)."""
+    cams, sim = cluttered
+    assoc = Associator(cams, AssociationParams())
+    fs, _ = _triggered_sets(sim)[3]
+    v = assoc._rays(fs)
+    assert len(set(v.count.tolist())) > 1  # padding is exercised
+    return assoc, v
+
+
+def test_reprojection_search_agrees_with_the_pixel_error_it_stands_for(cluttered):
+    assoc, v = _one_view(cluttered)
+    rng = np.random.default_rng(3)
+    # Points on rays of camera 0's detections (seen there exactly, maybe elsewhere),
+    # random points, one behind every camera and one NaN.
+    on_ray = v.centers[0] + v.rays[0, : v.count[0]] * rng.uniform(10, 80, (v.count[0], 1))
+    X = np.concatenate(
+        [on_ray, rng.normal([0, 0, 25], 15, (200, 3)), [[0.0, 0.0, -500.0], [np.nan] * 3]]
+    )
+    got = assoc._search(v, X)
+    gate = assoc.params.reprojection_gate_px
+    for s in range(v.n):
+        R = v.rays[s, : v.count[s]]
+        V = X - v.centers[s]
+        cos = (V @ R.T) / np.linalg.norm(V, axis=1)[:, None]
+        err = v.focal[s] * np.sqrt(np.maximum(1.0 - cos**2, 0.0))
+        err[~(cos > 0)] = np.inf
+        best = np.argmin(err, axis=1)
+        expect = np.where(err[np.arange(len(X)), best] <= gate, best, -1)
+        np.testing.assert_array_equal(got[:, s], expect)
+    assert np.all(got[: v.count[0], 0] == np.arange(v.count[0]))
+    assert np.all(got[-2:] == -1)
+
+
+def test_ray_intersection_solve_agrees_with_least_squares(cluttered):
+    assoc, v = _one_view(cluttered)
+    rng = np.random.default_rng(4)
+    views = np.where(rng.random((40, v.n)) < 0.7, rng.integers(0, v.count.min(), (40, v.n)), -1)
+    views[0] = -1
+    views[0, 1] = 0  # a single ray fixes no point
+    X, good, D, k = assoc._solve(v, views)
+    for row, x, g, kk in zip(views, X, good, k):
+        s = np.flatnonzero(row >= 0)
+        assert kk == s.size
+        if s.size < 2:
+            assert not g and np.isnan(x).all()
+            continue
+        d = v.rays[s, row[s]]
+        P = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+        ref = np.linalg.solve(P.sum(axis=0), np.einsum("nij,nj->i", P, v.centers[s]))
+        assert g
+        np.testing.assert_allclose(x, ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(D[views < 0], 0.0)
+
+
+def test_distinct_rows_are_those_of_np_unique():
+    from uav_camera_array.association import _unique_rows
+
+    rng = np.random.default_rng(5)
+    for width, hi in [(8, 60), (40, 400)]:  # as int keys, and as row bytes (too wide for int64)
+        a = rng.integers(-1, hi, (50, width))
+        a[10:30] = a[3]
+        a[40:] = a[5]
+        first = _unique_rows(a, index=True)
+        _, ref = np.unique(a, axis=0, return_index=True)
+        np.testing.assert_array_equal(np.sort(first), np.sort(ref))
+        assert {tuple(r) for r in _unique_rows(a).tolist()} == {tuple(r) for r in a.tolist()}

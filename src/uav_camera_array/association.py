@@ -867,17 +867,15 @@ def _nearest_sq(X: np.ndarray, preds: np.ndarray) -> np.ndarray:
 def _unique_rows(a: np.ndarray, index: bool = False) -> np.ndarray:
     """The distinct rows of an int array >= -1 (or, with ``index``, where they first occur)."""
     base = int(a.max()) + 2 if a.size else 1
-    if a.shape[1] * math.log2(max(base, 2)) < 62:
-        # Rows as one integer each (digits in base ``base``): sorting int64 keys is
-        # several times faster than sorting raw row bytes. (The distinct rows then
-        # come in key order; no caller depends on it.)
-        key = (a + 1) @ (base ** np.arange(a.shape[1], dtype=np.int64))
-    else:
-        key = (
-            np.ascontiguousarray(a).view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
-        )
-    # np.unique(key, return_index=True) without its overhead: a stable sort keeps
-    # the first occurrence of each key first.
+    if a.shape[1] * math.log2(max(base, 2)) >= 62:
+        raw = np.ascontiguousarray(a).view(np.dtype((np.void, a.dtype.itemsize * a.shape[1])))
+        first = np.unique(raw.ravel(), return_index=True)[1]
+        return first if index else a[first]
+    # Rows as one integer each (digits in base ``base``): sorting int64 keys is several
+    # times faster than sorting raw row bytes, and a stable sort keeps the first
+    # occurrence of each key first (np.unique(key, return_index=True) without its
+    # overhead). The distinct rows come in key order; no caller depends on it.
+    key = (a + 1) @ (base ** np.arange(a.shape[1], dtype=np.int64))
     order = np.argsort(key, kind="stable")
     sk = key[order]
     new = np.empty(sk.shape[0], bool)

@@ -91,6 +91,45 @@ def test_confirmed_tracks_choose_before_tentative_ones():
     assert ti.tolist() == [0]
 
 
+def test_unambiguous_pairs_skip_the_hungarian_solver_with_its_answer():
+    """Where no gated row or column has two candidates the pairs are taken directly:
+    the same pairs in the same order as linear_sum_assignment gives."""
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(3)
+    assoc = GNNAssociator("mahalanobis", gate=16.27)
+    paths = {True: 0, False: 0}
+    for _ in range(200):
+        k, m = rng.integers(0, 7, 2)
+        x = np.zeros((k, 6))
+        x[:, :3] = rng.uniform(-1.5, 1.5, (k, 3))
+        P = np.tile(np.eye(6) * 0.01, (k, 1, 1))
+        z = rng.uniform(-1.5, 1.5, (m, 3))
+        z[: min(k, m) // 2] = x[: min(k, m) // 2, :3] + rng.normal(0.0, 0.05, (min(k, m) // 2, 3))
+        R = _cov(m, 0.1)
+        tier = rng.integers(0, 2, k)
+        ti, pi, cost = assoc.associate(x, P, z, R, tier)
+        # Reference: every tier through the Hungarian solver.
+        full = assoc.cost(x, P, z, R) if k and m else np.zeros((k, m))
+        free = np.ones(m, bool)
+        ref_t, ref_p = [], []
+        for level in sorted(set(tier.tolist())):
+            rows, cols = np.flatnonzero(tier == level), np.flatnonzero(free)
+            sub = full[np.ix_(rows, cols)]
+            ok = sub <= assoc.gate
+            if not cols.size or not ok.any():
+                continue
+            paths[bool(ok.sum(axis=0).max() == 1 and ok.sum(axis=1).max() == 1)] += 1
+            r, c = linear_sum_assignment(np.where(ok, sub, assoc.gate * 1e3 + 1.0))
+            keep = ok[r, c]
+            ref_t += rows[r[keep]].tolist()
+            ref_p += cols[c[keep]].tolist()
+            free[cols[c[keep]]] = False
+        assert ti.tolist() == ref_t and pi.tolist() == ref_p
+        np.testing.assert_array_equal(cost, full[ti, pi])
+    assert min(paths.values()) > 10  # both paths taken
+
+
 def test_motion_validator_accepts_a_straight_flight_and_rejects_jumps():
     v = MotionValidator(max_speed=30.0, max_acceleration=10.0, max_turn_deg=60.0)
     t = np.arange(5) / 30.0

@@ -74,14 +74,23 @@ class GNNAssociator:
             ok = sub <= self.gate
             if not ok.any():
                 continue
-            # Gated-out pairs get a cost no admissible assignment can beat, and are
-            # dropped afterwards: unmatched tracks and points stay unmatched.
-            big = self.gate * 1e3 + 1.0
-            r, c = linear_sum_assignment(np.where(ok, sub, big))
-            keep = ok[r, c]
-            rows_out.append(rows[r[keep]])
-            cols_out.append(cols[c[keep]])
-            free[cols[c[keep]]] = False
+            if ok.sum(axis=0).max() == 1 and ok.sum(axis=1).max() == 1:
+                # No two tracks want one point and no track two points (the usual
+                # frame: well separated UAVs). The Hungarian solution then holds every
+                # admissible pair -- leaving one out would pair its track and its point
+                # with gated-out partners, and pairing them instead saves at least
+                # big - gate -- so they are the answer, in its row order.
+                r, c = np.nonzero(ok)
+            else:
+                # Gated-out pairs get a cost no admissible assignment can beat, and are
+                # dropped afterwards: unmatched tracks and points stay unmatched.
+                big = self.gate * 1e3 + 1.0
+                r, c = linear_sum_assignment(np.where(ok, sub, big))
+                keep = ok[r, c]
+                r, c = r[keep], c[keep]
+            rows_out.append(rows[r])
+            cols_out.append(cols[c])
+            free[cols[c]] = False
         if not rows_out:
             return empty
         ti = np.concatenate(rows_out)

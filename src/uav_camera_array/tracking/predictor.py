@@ -11,6 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
+# Where each block of the white-noise-acceleration Q sits in the 6x6 matrix.
+_POS = np.zeros((6, 6))
+_POS[:3, :3] = np.eye(3)
+_CROSS = np.zeros((6, 6))
+_CROSS[:3, 3:] = _CROSS[3:, :3] = np.eye(3)
+_VEL = np.zeros((6, 6))
+_VEL[3:, 3:] = np.eye(3)
+
 
 class ConstantVelocityPredictor:
     """Batched Kalman prediction of (K, 6) states over per-track time steps."""
@@ -65,9 +73,8 @@ class ConstantVelocityPredictor:
         FP[:, :3, :] += t * P[:, 3:, :]  # F P
         Pp = FP.copy()
         Pp[:, :, :3] += t * FP[:, :, 3:]  # (F P) F^T
-        i = np.arange(3)
-        Pp[:, i, i] += (q * a**4 / 4.0)[:, None]
-        Pp[:, i, i + 3] += (q * a**3 / 2.0)[:, None]
-        Pp[:, i + 3, i] += (q * a**3 / 2.0)[:, None]
-        Pp[:, i + 3, i + 3] += (q * a**2)[:, None]
+        # + Q, as one sum over the three blocks' patterns (each entry gets its one
+        # nonzero term plus zeros: the same sums as adding each block in place).
+        c4, c3, c2 = q * a**4 / 4.0, q * a**3 / 2.0, q * a**2
+        Pp += c4[:, None, None] * _POS + c3[:, None, None] * _CROSS + c2[:, None, None] * _VEL
         return xp, Pp

@@ -230,7 +230,7 @@ class VibeDetector:
         match (on sky, all but a fraction of a percent); only the undecided
         pixels are compared with the remaining samples, gathered by index. The
         mask is exactly that of comparing all N samples everywhere. When many
-        pixels stay undecided (a re-initialisation is coming) the remaining
+        pixels stay undecided (a large change of the scene) the remaining
         planes are compared densely instead, which is cheaper beyond a few
         percent of the frame.
         """
@@ -273,7 +273,7 @@ class VibeDetector:
         1/phi, into a random sample of a random 8-neighbour's model.
 
         As in the authors' implementation, the random choice of updating pixels
-        comes from a table drawn once (``_tables``) and read at a random offset
+        comes from a table drawn once (``_table``) and read at a random offset
         each frame: a 2-D shift of an i.i.d. Bernoulli(1/phi) field, so each
         pixel updates with probability 1/phi, independently of its neighbours
         and (over the table's thousands of offsets) of its past. The sample
@@ -281,8 +281,10 @@ class VibeDetector:
         pixels: for each pixel that is the same uniform choice, independent
         from frame to frame, that ViBe makes, and it turns the update into two
         masked copies of whole planes. All per-frame draws (two offsets, two
-        sample indices, one direction) come from the seeded generator, so a run
-        repeats exactly.
+        sample indices, one direction) come from the seeded generator, in a
+        fixed order on the calling thread (no worker threads: classification
+        and update together are a few whole-plane calls), so a run repeats
+        exactly.
         """
         assert self.model is not None and self._table is not None
         n, h, w = self.model.shape

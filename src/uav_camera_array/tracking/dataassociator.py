@@ -70,7 +70,7 @@ class GNNAssociator:
             cols = np.flatnonzero(free)
             if cols.size == 0:
                 break
-            sub = cost[np.ix_(rows, cols)]
+            sub = cost if rows.size == k and cols.size == m else cost[np.ix_(rows, cols)]
             ok = sub <= self.gate
             if not ok.any():
                 continue

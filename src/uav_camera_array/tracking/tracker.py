@@ -143,6 +143,9 @@ class Tracker:
         )
         self.tracks: list[Track] = []
         self.stamp: float | None = None
+        # The per-axis floor on the measurement covariance, added to every R.
+        floor = p.min_measurement_sigma**2
+        self._floor = np.eye(3) * floor if floor > 0 else None
         self.deleted = 0
 
     # ------------------------------------------------------------------ the loop
@@ -241,9 +244,8 @@ class Tracker:
             raise TrackingError(f"tracker: {z.shape[0]} points but {R.shape[0]} covariances")
         ok = np.isfinite(z).all(axis=1) & np.isfinite(R).all(axis=(1, 2))
         z, R = z[ok], R[ok]
-        floor = self.params.min_measurement_sigma**2
-        if floor > 0 and z.shape[0]:
-            R = R + np.eye(3) * floor
+        if self._floor is not None and z.shape[0]:
+            R = R + self._floor
         return z, R
 
     def _drop_duplicates(self, tracks: list[Track]) -> list[Track]:
@@ -255,14 +257,20 @@ class Tracker:
         conf = [t for t in tracks if t.confirmed]
         if len(conf) < 2:
             return tracks
-        pos = np.array([t.x[:3] for t in conf])
-        d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
-        i, j = np.nonzero(d < self.params.birth_exclusion)
-        upper = i < j  # each pair once, in the row-major order np.triu would give
-        i, j = i[upper], j[upper]
-        if i.size == 0:
+        # Plain floats over the few pairs (NumPy calls cost more than the arithmetic
+        # here), each pair once in row-major order; the distance summed as
+        # np.linalg.norm sums it.
+        pos = [t.x[:3].tolist() for t in conf]
+        limit = self.params.birth_exclusion
+        drop = set()
+        for a in range(len(conf)):
+            xa, ya, za = pos[a]
+            for b in range(a + 1, len(conf)):
+                dx, dy, dz = xa - pos[b][0], ya - pos[b][1], za - pos[b][2]
+                if math.sqrt(dx * dx + dy * dy + dz * dz) < limit:
+                    drop.add(id(conf[b] if conf[a].hits >= conf[b].hits else conf[a]))
+        if not drop:
             return tracks
-        drop = {id(conf[b] if conf[a].hits >= conf[b].hits else conf[a]) for a, b in zip(i, j)}
         return [t for t in tracks if id(t) not in drop]
 
     def _predict(self, tracks: list[Track], stamp: float) -> tuple[np.ndarray, np.ndarray]:

@@ -63,6 +63,16 @@ class GNNAssociator:
             return empty
         cost = self.cost(x, P, z, R)
         tier = np.zeros(k, np.int64) if tier is None else np.asarray(tier, np.int64)
+        ok = cost <= self.gate
+        if ok.sum(axis=0).max() <= 1 and ok.sum(axis=1).max() <= 1:
+            # No point within two tracks' gates and no track with two points: every
+            # tier's Hungarian solution is its admissible pairs (see below), and no
+            # tier takes a point another one could want. So the answer is all
+            # admissible pairs, tier by tier in row order.
+            ti, pi = np.nonzero(ok)
+            by_tier = np.argsort(tier[ti], kind="stable")
+            ti, pi = ti[by_tier], pi[by_tier]
+            return ti, pi, cost[ti, pi]
         free = np.ones(m, bool)
         rows_out, cols_out = [], []
         for level in sorted(set(tier.tolist())):

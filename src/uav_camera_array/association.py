@@ -687,9 +687,13 @@ class Associator:
             cost[q, :na, :nb] = np.where(np.isfinite(e), e, np.inf)
         return cost
 
-    def _search(self, v: _Views, X: np.ndarray) -> np.ndarray:
+    def _search(self, v: _Views, X: np.ndarray, errors: bool = False):
         """Per point and camera, the detection nearest the point's reprojection if it is
         within the reprojection gate, else -1: (S, n). NaN points find nothing.
+
+        With ``errors``, also the dot products ``(X - C) . r`` (S, n) with the rays
+        found and the squared distances ``|X - C|^2`` (S, n): ``f^2 (1 - dot^2 /
+        dist2)`` is a found view's squared reprojection error.
 
         ``(X - C) . r = X . r - C . r``: one matrix product of the points with every
         ray, less each ray's (per frame set) ``C . r``. The gate ``f * sin(angle) <=
@@ -704,7 +708,8 @@ class Associator:
         top = dots.reshape(-1)[np.arange(0, S * n * N, N) + best.reshape(-1)].reshape(S, n)
         V = X[:, None, :] - v.centers[None, :, :]  # (S, n, 3)
         r2 = np.einsum("snk,snk->sn", V, V)
-        return np.where(top * np.abs(top) > v.cos2_gate * r2, best, -1)
+        views = np.where(top * np.abs(top) > v.cos2_gate * r2, best, -1)
+        return (views, top, r2) if errors else views
 
     def _solve(self, v: _Views, views: np.ndarray):
         """Least-squares intersection of each group's rays: ``sum (I - d d^T) X = sum (I - d d^T) C``.
@@ -762,15 +767,23 @@ class Associator:
         if few.any():
             if preds.shape[0]:
                 few[few] = ~(_nearest_sq(X[few], preds) <= r2)
-            views, X = views[~few], X[~few]
-        views = self._search(v, X)
-        X, good, D, k = self._solve(v, views)
-        # Errors of the chosen views only (no search needed any more): f^2 sin^2 of
-        # each view's angle, infinite behind the camera or without a point.
-        V = X[:, None, :] - v.centers[None, :, :]  # (S, n, 3)
-        dot = np.einsum("snk,snk->sn", V, D)
-        rr = np.maximum(np.einsum("snk,snk->sn", V, V), 1e-300)
-        sq = np.where(dot > 0, v.focal**2 * np.maximum(1.0 - dot * dot / rr, 0.0), np.inf)
+            views, X, good, k = views[~few], X[~few], good[~few], k[~few]
+        again, top, dist2 = self._search(v, X, errors=True)
+        f2 = v.focal**2
+        if np.array_equal(again, views):
+            # The second look found the same views (the usual case): the point is the
+            # one just solved, and the search's dot products are the errors' cosines
+            # (a view found is in front: top > 0, dist2 > 0).
+            sq = f2 * np.maximum(1.0 - top * top / np.maximum(dist2, 1e-300), 0.0)
+        else:
+            views = again
+            X, good, D, k = self._solve(v, views)
+            # Errors of the chosen views only (no search needed any more): f^2 sin^2 of
+            # each view's angle, infinite behind the camera or without a point.
+            V = X[:, None, :] - v.centers[None, :, :]  # (S, n, 3)
+            dot = np.einsum("snk,snk->sn", V, D)
+            rr = np.maximum(np.einsum("snk,snk->sn", V, V), 1e-300)
+            sq = np.where(dot > 0, f2 * np.maximum(1.0 - dot * dot / rr, 0.0), np.inf)
         rms = np.sqrt(np.where(views >= 0, sq, 0.0).sum(axis=1) / np.maximum(k, 1))
         rms[~good] = np.inf
         return views, X, rms, k

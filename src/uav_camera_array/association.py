@@ -545,6 +545,9 @@ class Associator:
         UV = np.zeros((n * nmax, 2))
         UV[flat] = uv
         R = table[:-1].reshape(n, nmax, 3)
+        rays_T = np.empty((4, n * nmax))
+        rays_T[:3] = table[:-1].T
+        np.einsum("nbk,nk->nb", R, self.centers[present], out=rays_T[3].reshape(n, nmax))
         return _Views(
             present,
             count,
@@ -552,8 +555,7 @@ class Associator:
             UV.reshape(n, nmax, 2),
             self.centers[present],
             self.focal[present],
-            np.ascontiguousarray(table[:-1].T),
-            np.einsum("nbk,nk->nb", R, self.centers[present]).reshape(-1),
+            rays_T,
             nan_rays.reshape(n, nmax, 3),
             table,
             np.arange(n, dtype=np.int64)[None, :] * nmax,
@@ -695,15 +697,17 @@ class Associator:
         found and the squared distances ``|X - C|^2`` (S, n): ``f^2 (1 - dot^2 /
         dist2)`` is a found view's squared reprojection error.
 
-        ``(X - C) . r = X . r - C . r``: one matrix product of the points with every
-        ray, less each ray's (per frame set) ``C . r``. The gate ``f * sin(angle) <=
+        ``(X - C) . r = X . r - C . r``: one matrix product of the points, extended
+        by -1, with every ray extended by its (per frame set) ``C . r``. The gate ``f * sin(angle) <=
         gate`` is tested as ``cos^2 >= 1 - (gate / f)^2`` on the unnormalised dot
         product (``dot * |dot| > cos^2 * |X - C|^2``, which also asks the point to be
         in front): no square root, no division, no error array.
         """
         S, n, N = X.shape[0], v.n, v.rays.shape[1]
-        dots = X @ v.rays_T  # (S, n * N); padding rays give 0
-        dots -= v.ray_c
+        Xe = np.empty((S, 4))
+        Xe[:, :3] = X
+        Xe[:, 3] = -1.0
+        dots = Xe @ v.rays_T  # (S, n * N); padding rays give 0
         best = dots.reshape(S, n, N).argmax(axis=2)
         top = dots.reshape(-1)[np.arange(0, S * n * N, N) + best.reshape(-1)].reshape(S, n)
         V = X[:, None, :] - v.centers[None, :, :]  # (S, n, 3)
@@ -846,8 +850,7 @@ class _Views:
     uv: np.ndarray  # (n, N, 2) raw pixels
     centers: np.ndarray  # (n, 3)
     focal: np.ndarray  # (n,)
-    rays_T: np.ndarray  # (3, n * N) the rays flat and transposed, for the reprojection search
-    ray_c: np.ndarray  # (n * N,) each ray's dot product with its camera's centre
+    rays_T: np.ndarray  # (4, n * N) the rays flat and transposed, then each one's C . r
     nan_rays: np.ndarray  # (n, N, 3) the rays, NaN past count (fail every gate)
     table: np.ndarray  # (n * N + 1, 3) the rays flat, then a zero ray for missing views
     row_start: np.ndarray  # (1, n) where each slot's rays start in table (N apart)

@@ -193,6 +193,12 @@ def triangulate(
     if robust:
         thr = max(params.robust_sigma * prob.sigma_px, params.robust_gate_px)
         for _ in range(int(prob.views_per_point.max(initial=0))):
+            # The points false_views would test are among these; none, the usual
+            # frame set, ends the search before its bookkeeping.
+            with np.errstate(invalid="ignore"):
+                suspect = (status == OK) & (prob.cost > thr * thr)
+            if not (suspect.any() or (status == BEHIND).any() or (status == DIVERGED).any()):
+                break
             counts = np.bincount(prob.point[inlier], minlength=P)
             enough = counts >= 3
             candidates = (status == OK) & enough
@@ -575,7 +581,7 @@ class _Problem:
         if uv.shape != (M, 2):
             raise TriangulationError(f"triangulate: uv: expected shape ({M}, 2), got {uv.shape}")
         for name, arr in (("point", point), ("camera", camera)):
-            if M and not np.issubdtype(arr.dtype, np.integer):
+            if M and arr.dtype.kind not in "iu":  # np.issubdtype(integer), without its cost
                 raise TriangulationError(f"triangulate: {name}: expected integers, got {arr.dtype}")
         if M and (camera.min() < 0 or camera.max() >= len(self.cameras)):
             raise TriangulationError(
@@ -589,11 +595,11 @@ class _Problem:
             raise TriangulationError(
                 f"triangulate: point: index {int(point.max())} but n_points is {P}"
             )
-        if not np.all(np.isfinite(uv)):
+        if not np.isfinite(uv).all():
             raise TriangulationError(
                 f"triangulate: uv: {int((~np.isfinite(uv)).any(axis=1).sum())} non-finite pixels"
             )
-        if not (np.isfinite(sigma_px) and sigma_px > 0):
+        if not (math.isfinite(sigma_px) and sigma_px > 0):
             raise TriangulationError(f"triangulate: sigma_px: must be positive, got {sigma_px}")
 
         self.point = point.astype(np.int64)
@@ -749,12 +755,15 @@ class _Problem:
         if pts.size == 0:
             return X, status
         K = pts.size
-        pos = np.full(self.n_points, -1)
-        pos[pts] = np.arange(K)
         self.fresh[todo[self.point]] = False
         self.h_fresh[todo] = False
         obs = self.select(todo[self.point] & inlier)
-        local = pos[self.point[obs]]
+        if K == self.n_points:  # every point (the first solve): local is global
+            local = self.point[obs]
+        else:
+            pos = np.full(self.n_points, -1)
+            pos[pts] = np.arange(K)
+            local = pos[self.point[obs]]
 
         X0 = self.dlt(pts, obs, local)
         start = np.all(np.isfinite(X0), axis=1)
@@ -765,6 +774,9 @@ class _Problem:
         self.h_fresh[pts] = h_fresh & converged
         self.cost[pts] = cost
 
+        if converged.all():  # (converged implies a start and not behind: statuses stay OK)
+            X[pts] = Xs
+            return X, status
         status[pts[~start]] = PARALLEL
         status[pts[behind]] = BEHIND
         status[pts[start & ~behind & ~converged]] = DIVERGED
@@ -1079,13 +1091,14 @@ class _Problem:
         status[(status == OK) & (np.bincount(pt[bad], minlength=P) > 0)] = BEHIND
 
         n_views = np.bincount(self.point[inlier], minlength=P)
-        H = self.H.copy()
+        H = self.H
         need = (status == OK) & ~self.h_fresh
         if need.any():
             o = self.select(need[self.point] & inlier)
             H_need, _ = _normal_equations(
                 self.point[o], self.project(o, X[self.point[o]])[1], None, P
             )
+            H = H.copy()
             H[need] = H_need[need]
         cov = np.full((P, 3, 3), np.nan)
         ok = np.flatnonzero(status == OK)
@@ -1099,11 +1112,16 @@ class _Problem:
         ok = status == OK
         with np.errstate(invalid="ignore", divide="ignore"):
             rms = np.sqrt(self.cost / np.maximum(n_views, 1))
-        residuals[~ok[self.point]] = np.nan
+        # The masking is only needed where some point failed (X and rms are this
+        # call's own arrays: returned as they are otherwise).
+        if not ok.all():
+            residuals[~ok[self.point]] = np.nan
+            X = np.where(ok[:, None], X, np.nan)
+            rms = np.where(ok, rms, np.nan)
         return Triangulation(
-            points=np.where(ok[:, None], X, np.nan),
+            points=X,
             covariance=cov,
-            rms=np.where(ok, rms, np.nan),
+            rms=rms,
             residuals=residuals,
             inlier=inlier.copy(),
             n_views=n_views,

@@ -237,6 +237,21 @@ def test_stage_triangulates_groups_and_tracks_them():
     assert got == [(-5.0, 4.0, 30.0), (4.0, 2.0, 25.0)]
 
 
+def test_stage_numbers_the_points_by_sorted_group_id_whatever_the_ids():
+    """Contiguous ids 0..n-1 skip np.unique; gapped ones go through it, same order."""
+    cams = ring_rig(3)
+    stage = TrackerStage(Rig(cams), {"triangulation": {"sigma_px": 0.3}})
+    X = np.array([[1.0, 2.0, 25.0], [-5.0, 4.0, 30.0], [3.0, -6.0, 20.0]])
+    uv = np.concatenate([c.project(X) for c in cams])
+    cam = np.repeat([0, 1, 2], 3)
+    contiguous = stage.triangulate(Observations(0.0, np.tile([2, 0, 1], 3), cam, uv))
+    np.testing.assert_array_equal(stage.last_groups, [0, 1, 2])
+    gapped = stage.triangulate(Observations(0.0, np.tile([9, 4, 7], 3), cam, uv))
+    np.testing.assert_array_equal(stage.last_groups, [4, 7, 9])
+    np.testing.assert_array_equal(contiguous.points, gapped.points)
+    np.testing.assert_allclose(contiguous.points, X[[1, 2, 0]], atol=1e-6)
+
+
 def test_stage_reads_its_parameters_from_a_mapping_and_rejects_unknown_ones():
     from uav_camera_array.config import ConfigError
 

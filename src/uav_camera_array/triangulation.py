@@ -397,6 +397,8 @@ def _segment_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     return out.reshape(k, n).T.reshape((n,) + tail)
 
 
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 # The same pairs as index arrays (rows i and j of each product), where on the
 # diagonal among the six, and which of the six fills each entry of a 3x3 matrix:
@@ -732,14 +734,14 @@ class _Problem:
         # lands on the eigenvector to far below the noise (and exactly on
         # noise-free data, where lam = 0), at a fraction of the cost of a batched
         # 4x4 eigendecomposition.
-        lam = np.zeros(K)
-        for _ in range(2):
-            x = _solve_spd(M11 - lam[:, None, None] * np.eye(3), b)
-            quad = _quadratic(x, M11) - 2.0 * _rowdot(x, b) + m22
-            lam = np.maximum(quad, 0.0) / (1.0 + _rowdot(x, x))
+        x = _solve_spd(M11, b)  # lam = 0
+        quad = _quadratic(x, M11) - 2.0 * _rowdot(x, b) + m22
+        lam = np.maximum(quad, 0.0) / (1.0 + _rowdot(x, x))
+        x = _solve_spd(M11 - lam[:, None, None] * _EYE3, b)
         # A point at infinity (parallel rays) has no finite x.
         far = ~(np.linalg.norm(x, axis=1) < 1e12)
-        x[far] = np.nan
+        if far.any():
+            x[far] = np.nan
         return self.c_bar + self.c_scale * x
 
     def solve(
@@ -935,7 +937,7 @@ class _Problem:
             keep = ~behind[local]
             obs, local, r, J = obs[keep], local[keep], r[keep], J[keep]
         bins = _bins(local, K, 9)  # the sightings stay the same: one set of sum bins
-        eye = np.eye(3)
+        eye = _EYE3
         n_active = int(np.count_nonzero(active))
         for _ in range(params.max_iterations):
             if n_active == 0:
@@ -1100,21 +1102,23 @@ class _Problem:
             )
             H = H.copy()
             H[need] = H_need[need]
-        cov = np.full((P, 3, 3), np.nan)
-        ok = np.flatnonzero(status == OK)
-        if ok.size:
-            inv = _inverse_3x3(H[ok])
-            good = np.all(np.isfinite(inv), axis=(1, 2)) & np.all(
-                np.einsum("kii->ki", inv) > 0, axis=1
-            )
+        ok = status == OK
+        every = ok.all()
+        inv = _inverse_3x3(H if every else H[ok])
+        good = np.all(np.isfinite(inv), axis=(1, 2)) & np.all(np.einsum("kii->ki", inv) > 0, axis=1)
+        if every and good.all():
+            cov = self.sigma_px**2 * inv
+        else:
+            ok = np.flatnonzero(ok)
+            cov = np.full((P, 3, 3), np.nan)
             cov[ok[good]] = self.sigma_px**2 * inv[good]
             status[ok[~good]] = PARALLEL
-        ok = status == OK
+            ok = status == OK
         with np.errstate(invalid="ignore", divide="ignore"):
             rms = np.sqrt(self.cost / np.maximum(n_views, 1))
         # The masking is only needed where some point failed (X and rms are this
         # call's own arrays: returned as they are otherwise).
-        if not ok.all():
+        if not (every and good.all()):
             residuals[~ok[self.point]] = np.nan
             X = np.where(ok[:, None], X, np.nan)
             rms = np.where(ok, rms, np.nan)

@@ -101,7 +101,14 @@ class TrackerStage:
         """The :class:`~..triangulation.Triangulation` of ``obs``'s groups (None if there are none)."""
         if len(obs) == 0:
             return None
-        groups, point = np.unique(obs.group, return_inverse=True)
+        g = obs.group
+        n = int(g.max()) + 1
+        if g.min() >= 0 and np.bincount(g, minlength=n).all():
+            # Groups numbered 0..n-1 without gaps (as the associator numbers them):
+            # np.unique's answer without its sort.
+            groups, point = np.arange(n), g
+        else:
+            groups, point = np.unique(g, return_inverse=True)
         s = self.params.triangulation
         solve = triangulate if s.method == "lm" else triangulate_rays
         tri = solve(

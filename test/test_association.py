@@ -438,3 +438,27 @@ def test_distinct_rows_are_those_of_np_unique():
         _, ref = np.unique(a, axis=0, return_index=True)
         np.testing.assert_array_equal(np.sort(first), np.sort(ref))
         assert {tuple(r) for r in _unique_rows(a).tolist()} == {tuple(r) for r in a.tolist()}
+
+
+def test_pixels_that_do_not_undistort_are_left_out(cluttered):
+    cams, sim = cluttered
+    names = [c.name for c in cams]
+    assoc = Associator(cams, AssociationParams())
+    for fs, _ in _triggered_sets(sim)[:5]:
+        # NaN pixels (no bearing) among cam1's detections, and a camera with nothing else.
+        frames = dict(fs.frames)
+        f1 = frames[names[1]]
+        uv = np.insert(f1.uv, [0, 3, len(f1.uv)], np.nan, axis=0)
+        frames[names[1]] = DetectionFrame(
+            f1.camera, f1.stamp, Detections(uv, np.ones(len(uv)), np.ones(len(uv)))
+        )
+        ref = assoc.associate(
+            FrameSet(fs.stamp, {k: f for k, f in frames.items() if k != names[3]})
+        )
+        frames[names[3]] = _frame(names[3], fs.stamp, [(np.nan, np.nan)] * 2)
+        got = assoc.associate(FrameSet(fs.stamp, frames))
+        assert ref.n_groups > 0
+        np.testing.assert_array_equal(got.group, ref.group)
+        np.testing.assert_array_equal(got.camera, ref.camera)
+        np.testing.assert_array_equal(got.uv, ref.uv)
+        assert not np.isnan(got.uv).any()

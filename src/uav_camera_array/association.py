@@ -431,6 +431,7 @@ class Associator:
         self.index = {c.name: i for i, c in enumerate(self.cameras)}
         self.centers = np.array([c.center for c in self.cameras], dtype=np.float64).reshape(-1, 3)
         self.rotations = [np.asarray(c.pose.rotation, dtype=np.float64) for c in self.cameras]
+        self._rot_T = np.array([R.T for R in self.rotations]).reshape(-1, 3, 3)
         self.focal = np.array([c.focal_px for c in self.cameras], dtype=np.float64)
         self.stats = AssociationStats()
         self._cos_parallax = math.cos(math.radians(self.params.min_parallax_deg))
@@ -510,53 +511,55 @@ class Associator:
             found.append((i, det.uv))
         if not found:
             empty = np.zeros(0, np.int64)
-            return self._views(empty, empty, empty, np.zeros((0, 2)), np.zeros((0, 3)))
-        # In camera order; all cameras' detections undistorted in one call
-        # (camera.CameraBank), then scattered into the zero-padded per-camera slots.
+            return self._views(empty, empty, np.zeros((0, 0, 2)), np.zeros((0, 0, 3)))
+        # In camera order, zero-padded per camera (NaN pixels past each camera's
+        # count); all cameras' detections undistorted in one call (camera.CameraBank;
+        # NaN pixels give NaN bearings) and rotated to the world in one product.
         found.sort(key=lambda f: f[0])
-        counts = [len(u) for _, u in found]
-        cam = np.repeat(np.array([i for i, _ in found], np.int64), counts)
-        uv = np.concatenate([u for _, u in found]) if len(found) > 1 else found[0][1]
-        rays = self.bank.rays(cam, uv)
-        good = np.isfinite(rays).all(axis=1)
-        if good.all():
-            present = np.array([i for i, _ in found], np.int64)
-            count = np.array(counts, np.int64)
-            slot = np.repeat(np.arange(present.size), count)
-        else:
-            cam, uv, rays = cam[good], uv[good], rays[good]
-            present = np.flatnonzero(np.bincount(cam, minlength=len(self.cameras)))
-            slot = np.searchsorted(present, cam)
-            count = np.bincount(slot, minlength=present.size)
-        return self._views(present, count, slot, uv, rays)
+        present = np.array([i for i, _ in found], np.int64)
+        count = np.array([len(u) for _, u in found], np.int64)
+        n, nmax = present.size, int(count.max())
+        uv = np.full((n, nmax, 2), np.nan)
+        for s, (_, u) in enumerate(found):
+            uv[s, : len(u)] = u
+        b = self.bank.bearings(np.repeat(present, nmax), uv.reshape(-1, 2)).reshape(n, nmax, 3)
+        rays = b @ self._rot_T[present]  # (R b)^T = b^T R^T per row
+        if np.count_nonzero(~np.isfinite(rays)) == 3 * (n * nmax - int(count.sum())):
+            return self._views(present, count, uv, rays)  # only the padding is NaN
+        # Some pixels do not undistort: they are left out (and a camera with none left).
+        good = np.isfinite(rays).all(axis=2) & ~np.isnan(uv[:, :, 0])
+        slot = np.nonzero(good)[0]
+        live = np.unique(slot)
+        present, slot = present[live], np.searchsorted(live, slot)
+        count = np.bincount(slot, minlength=present.size)
+        rank = np.arange(slot.size) - (np.cumsum(count) - count)[slot]  # place in its camera
+        nmax = int(count.max()) if slot.size else 0
+        uv2 = np.full((present.size, nmax, 2), np.nan)
+        rays2 = np.full((present.size, nmax, 3), np.nan)
+        uv2[slot, rank] = uv[good]
+        rays2[slot, rank] = rays[good]
+        return self._views(present, count, uv2, rays2)
 
-    def _views(self, present, count, slot, uv, rays) -> _Views:
-        """The zero-padded per-camera layout of ``rays`` (M, 3) and ``uv`` sorted by ``slot``."""
-        n = present.size
-        nmax = int(count.max()) if uv.shape[0] else 0
-        # Where each sighting goes in the flat (n * nmax) layout: its rank within its
-        # camera plus the camera's row offset.
-        start = np.cumsum(count) - count
-        flat = np.arange(uv.shape[0]) + (np.arange(n) * nmax - start)[slot]
+    def _views(self, present, count, uv, rays) -> _Views:
+        """The per-camera layouts of the frame set from ``uv`` (n, N, 2) and ``rays``
+        (n, N, 3), NaN past each camera's ``count``."""
+        n, nmax = rays.shape[0], rays.shape[1]
         table = np.zeros((n * nmax + 1, 3))  # the rays, then one zero ray for missing views
-        table[flat] = rays
-        nan_rays = np.full((n * nmax, 3), np.nan)
-        nan_rays[flat] = rays
-        UV = np.zeros((n * nmax, 2))
-        UV[flat] = uv
         R = table[:-1].reshape(n, nmax, 3)
+        np.copyto(R, rays, where=np.arange(nmax)[None, :, None] < count[:, None, None])
         rays_T = np.empty((4, n * nmax))
         rays_T[:3] = table[:-1].T
-        np.einsum("nbk,nk->nb", R, self.centers[present], out=rays_T[3].reshape(n, nmax))
+        centers = self.centers[present]
+        np.einsum("nbk,nk->nb", R, centers, out=rays_T[3].reshape(n, nmax))
         return _Views(
             present,
             count,
             R,
-            UV.reshape(n, nmax, 2),
-            self.centers[present],
+            uv,
+            centers,
             self.focal[present],
             rays_T,
-            nan_rays.reshape(n, nmax, 3),
+            rays,
             table,
             np.arange(n, dtype=np.int64)[None, :] * nmax,
             self._cos2_gate[present],
@@ -847,7 +850,7 @@ class _Views:
     cams: np.ndarray  # (n,) index in the configured camera list
     count: np.ndarray  # (n,) detections per camera
     rays: np.ndarray  # (n, N, 3) unit world rays, zero past count
-    uv: np.ndarray  # (n, N, 2) raw pixels
+    uv: np.ndarray  # (n, N, 2) raw pixels, NaN past count
     centers: np.ndarray  # (n, 3)
     focal: np.ndarray  # (n,)
     rays_T: np.ndarray  # (4, n * N) the rays flat and transposed, then each one's C . r

@@ -915,16 +915,12 @@ class _Problem:
         At a frame set's few points the iteration costs the number of NumPy
         calls, not their size: every point stays in the arrays, a point that has
         left takes zero steps (its projections, hence its residuals, stay
-        exactly what they were) and masks replace the gathers of the compacting
-        version. Every per-point quantity is computed as there.
+        exactly what they were), and the per-point decisions (converged, stuck,
+        damping) are plain Python over lists, with the same comparisons and
+        products as the compacting version's arrays.
         """
         K = X0.shape[0]
         X = X0.copy()
-        converged = np.zeros(K, dtype=bool)
-        loose = np.zeros(K, dtype=bool)
-        lam = np.full(K, params.initial_damping)
-        H_out = np.full((K, 3, 3), np.nan)
-        h_fresh = np.zeros(K, dtype=bool)
         if not start.all():
             keep = start[local]
             obs, local = obs[keep], local[keep]
@@ -932,47 +928,49 @@ class _Problem:
         cost = np.bincount(local, _rowdot(r, r), minlength=K)
         # As in the compacting version: a DLT point behind a pinhole camera is not refined.
         behind = start & ~np.isfinite(cost)
-        active = start & ~behind
         if behind.any():
             keep = ~behind[local]
             obs, local, r, J = obs[keep], local[keep], r[keep], J[keep]
+        active = (start & ~behind).tolist()
+        n_active = sum(active)
+        converged = [False] * K
+        loose = [False] * K
+        lam = [params.initial_damping] * K
+        H_out = np.full((K, 3, 3), np.nan) if n_active < K else None
+        tol = params.step_tolerance_px
         bins = _bins(local, K, 9)  # the sightings stay the same: one set of sum bins
-        eye = _EYE3
-        n_active = int(np.count_nonzero(active))
         for _ in range(params.max_iterations):
             if n_active == 0:
                 break
-            # ``every``: all points still iterating, the usual case, where no mask is needed.
-            every = n_active == K
+            every = n_active == K  # all points still iterating: no mask needed
             H, g = _normal_equations(local, J, r, K, bins)
-            damped = H + (lam[:, None] * np.einsum("kii->ki", H))[:, :, None] * eye
-            if not every:
-                # Points that have left (or never started) solve a harmless identity system.
-                damped = np.where(active[:, None, None], damped, eye)
-            step_x = _solve_spd(damped, -g)
-            step = np.sqrt(np.maximum(_quadratic(step_x, H), 0.0))
-            small = lam <= 1.0
-            done = (step <= params.step_tolerance_px) & small
-            stuck = ~np.isfinite(step) | (lam >= _LAMBDA_MAX)
+            damped = H + (np.array(lam)[:, None] * np.einsum("kii->ki", H))[:, :, None] * _EYE3
             if every:
-                loose = (step <= _LOOSE_STEP_PX) & small
                 H_out = H
             else:
-                done &= active
-                stuck &= active
-                np.copyto(loose, (step <= _LOOSE_STEP_PX) & small, where=active)
-                np.copyto(H_out, H, where=active[:, None, None])
-            converged |= done
-            h_fresh |= done
-            leave = done | stuck
-            n_leave = int(np.count_nonzero(leave))
-            if n_leave:
-                active &= ~leave
-                n_active -= n_leave
-                if n_active == 0:
-                    break
+                mask = np.array(active)
+                # Points that have left (or never started) solve a harmless identity system.
+                damped = np.where(mask[:, None, None], damped, _EYE3)
+                np.copyto(H_out, H, where=mask[:, None, None])
+            step_x = _solve_spd(damped, -g)
+            step = np.sqrt(np.maximum(_quadratic(step_x, H), 0.0)).tolist()
+            for k in range(K):
+                if not active[k]:
+                    continue
+                s, small = step[k], lam[k] <= 1.0
+                loose[k] = s <= _LOOSE_STEP_PX and small
+                if s <= tol and small:  # done (NaN compares False: stuck below)
+                    converged[k] = True
+                    active[k] = False
+                    n_active -= 1
+                elif not math.isfinite(s) or lam[k] >= _LAMBDA_MAX:  # stuck
+                    active[k] = False
+                    n_active -= 1
+            if n_active == 0:
+                break
+            mask = np.array(active)
             if n_active < K:
-                step_x[~active] = 0.0  # a point that has left stays where it is
+                step_x[~mask] = 0.0  # a point that has left stays where it is
             r_new, J_new = self.project(obs, X[local] + step_x[local])
             cost_new = np.bincount(local, _rowdot(r_new, r_new), minlength=K)
             # A NaN cost (a step behind a pinhole camera) is never accepted.
@@ -980,22 +978,24 @@ class _Problem:
             if n_active == K and accept.all():
                 X += step_x
                 cost, r, J = cost_new, r_new, J_new
-                lam = np.maximum(lam * 0.1, _LAMBDA_MIN)
+                lam = [max(v * 0.1, _LAMBDA_MIN) for v in lam]
                 continue
-            accept &= active
+            accept &= mask
             np.add(X, step_x, out=X, where=accept[:, None])
             np.copyto(cost, cost_new, where=accept)
             take = accept[local]
             np.copyto(r, r_new, where=take[:, None])
             np.copyto(J, J_new, where=take[:, None, None])
-            lam = np.where(
-                accept,
-                np.maximum(lam * 0.1, _LAMBDA_MIN),
-                np.where(active, np.minimum(lam * 10.0, _LAMBDA_MAX), lam),
-            )
+            lam = [
+                max(v * 0.1, _LAMBDA_MIN) if ok else (min(v * 10.0, _LAMBDA_MAX) if act else v)
+                for v, ok, act in zip(lam, accept.tolist(), active)
+            ]
         self._store(obs, r)
-        converged |= loose & start & ~behind
-        converged &= np.all(np.isfinite(X), axis=1)
+        if H_out is None:  # every point left before its first iteration
+            H_out = np.full((K, 3, 3), np.nan)
+        # Converged on the step test (its J^T J is at the point), or loosely.
+        h_fresh = np.array(converged)
+        converged = (h_fresh | np.array(loose)) & np.all(np.isfinite(X), axis=1)
         return X, converged, behind, H_out, h_fresh, cost
 
     def _store(self, obs: np.ndarray, r: np.ndarray) -> None:

@@ -462,3 +462,42 @@ def test_pixels_that_do_not_undistort_are_left_out(cluttered):
         np.testing.assert_array_equal(got.camera, ref.camera)
         np.testing.assert_array_equal(got.uv, ref.uv)
         assert not np.isnan(got.uv).any()
+
+
+def test_pair_seeds_are_the_per_pair_gated_hungarian_matches(cluttered):
+    """The batched pair stage (float32 pre-filter, exact costs, one block-diagonal
+    assignment) against eq. 5 / eq. 6 pair by pair in float64."""
+    from scipy.optimize import linear_sum_assignment
+
+    assoc, v = _one_view(cluttered)
+    p = assoc.params
+    seeds, X = assoc._pair_seeds(v)
+    ia, ib = assoc._pairs(v.cams)[:2]
+    expect = set()
+    for a, b in zip(ia.tolist(), ib.tolist()):
+        ra, rb = v.rays[a, : v.count[a]], v.rays[b, : v.count[b]]
+        t = v.centers[b] - v.centers[a]
+        na, nb = np.cross(t, ra), np.cross(t, rb)
+        triple = np.abs(na @ rb.T)
+        cost = triple * (
+            v.focal[b] / np.linalg.norm(na, axis=1)[:, None]
+            + v.focal[a] / np.linalg.norm(nb, axis=1)[None, :]
+        )
+        # In front of both cameras, with parallax.
+        cos = ra @ rb.T
+        w0 = v.centers[a] - v.centers[b]
+        d, e = (ra @ w0)[:, None], (rb @ w0)[None, :]
+        den = np.maximum(1 - cos**2, 1e-12)
+        lam_a, lam_b = (cos * e - d) / den, (e - cos * d) / den
+        ok = (cost <= p.epipolar_gate_px) & (lam_a > p.min_range) & (lam_b > p.min_range)
+        ok &= np.abs(cos) < np.cos(np.radians(p.min_parallax_deg))
+        big = p.epipolar_gate_px * 1e3 + 1
+        r, c = linear_sum_assignment(np.where(ok, cost, big))
+        expect |= {(a, i, b, j) for i, j in zip(r.tolist(), c.tolist()) if ok[i, j]}
+    assert len(expect) > 20
+    assert {tuple(s) for s in seeds.tolist()} == expect
+    # Each seed point is the midpoint of its rays' closest approach.
+    for (a, i, b, j), x in zip(seeds.tolist(), X):
+        for s, k in ((a, i), (b, j)):
+            off = x - v.centers[s]
+            assert np.linalg.norm(off - (off @ v.rays[s, k]) * v.rays[s, k]) < 0.5

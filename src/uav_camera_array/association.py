@@ -576,8 +576,6 @@ class Associator:
         Ra, Rb = v.nan_rays[ia], v.nan_rays[ib]  # (Q, N, 3) copies
         na = Ra @ tx  # (Q, N, 3) t x a, the normals of a's epipolar planes
         nb = Rb @ tx
-        triple = na @ np.transpose(Rb, (0, 2, 1))  # (Q, N, N) t . (a x b)
-        np.abs(triple, out=triple)  # in place: the (Q, N, N) arrays are the big ones
         la = np.sqrt(np.einsum("qnk,qnk->qn", na, na))
         lb = np.sqrt(np.einsum("qnk,qnk->qn", nb, nb))
         # Eq. 5 on the viewing sphere (epipolar_cost_sphere); sin = angle to 1e-5
@@ -585,25 +583,32 @@ class Associator:
         la = np.where(la > 0, la, 1.0)  # padding (NaN) too: excluded by its triple
         lb = np.where(lb > 0, lb, 1.0)
         gate = p.epipolar_gate_px
-        N = triple.shape[2]
+        Q, N = Ra.shape[0], Ra.shape[1]
         if p.epipolar_metric == "image":
-            cost = self._image_cost(v, ia, ib, triple.shape)
+            cost = self._image_cost(v, ia, ib, (Q, N, N))
             flat = np.flatnonzero(cost <= gate)
         else:
-            # The cost triple (wa_i + wb_j), wa = fb / la, wb = fa / lb, is within the
-            # gate only where triple is within gate / (min wa + min wb) of its pair:
-            # that one comparison over the (Q, N, N) products picks the few
-            # candidates whose cost is formed (loosened by 1e-9 so that rounding
-            # cannot lose one). min wa = fb / max la: division is monotonic.
-            bound = gate / (fb / la.max(axis=1) + fa / lb.max(axis=1))
-            flat = np.flatnonzero(triple <= (bound * (1.0 + 1e-9))[:, None, None])
+            # The cost |t . (a x b)| (wa_i + wb_j), wa = fb / la, wb = fa / lb, is within
+            # the gate only where the triple product is within gate / (min wa + min wb)
+            # of its pair (min wa = fb / max la: division is monotonic). That one
+            # comparison over the (Q, N, N) products picks the few candidates whose
+            # cost is formed; the products are made in float32 (half the memory
+            # traffic of the biggest arrays here) and the bound loosened by more than
+            # their rounding (|error| < 1e-6 |t x a| |b|), so no candidate is lost.
+            lmax = la.max(axis=1)
+            bound = gate / (fb / lmax + fa / lb.max(axis=1)) * (1.0 + 1e-9) + 1e-6 * lmax
+            triple = na.astype(np.float32) @ Rb.astype(np.float32).transpose(0, 2, 1)
+            np.abs(triple, out=triple)  # in place: the (Q, N, N) arrays are the big ones
+            flat = np.flatnonzero(triple <= bound.astype(np.float32)[:, None, None])
         qi, j = np.divmod(flat, N)  # qi = q * N + i: the row's place in the (Q, N) arrays
         q, i = np.divmod(qi, N)
         qj = qi + (j - i)  # the column's place
         if p.epipolar_metric == "image":
             c = cost.reshape(-1)[flat]
         else:
-            c = triple.reshape(-1)[flat] * (fb[q] / la.reshape(-1)[qi] + fa[q] / lb.reshape(-1)[qj])
+            # The exact (float64) triple products of the candidates.
+            tp = np.abs(np.einsum("mk,mk->m", na.reshape(-1, 3)[qi], Rb.reshape(-1, 3)[qj]))
+            c = tp * (fb[q] / la.reshape(-1)[qi] + fa[q] / lb.reshape(-1)[qj])
         # Closest approach of the two rays: in front of both cameras, with enough
         # parallax; its midpoint is the seed's point. (Formed for the few candidates
         # just over the gate too: one filter for both tests.)

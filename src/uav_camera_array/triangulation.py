@@ -1076,23 +1076,33 @@ class _Problem:
         """Final checks (cheirality, a usable normal matrix) and the result arrays."""
         P = self.n_points
         finite = np.all(np.isfinite(X), axis=1)
-        valid_obs = finite[self.point]
+        # Every point solved from every sighting (the usual frame set): no masks.
+        simple = finite.all() and inlier.all()
+        valid_obs = True if simple else finite[self.point]
         # Rejected sightings (and any left stale) still get a residual at the solution.
         stale = self.select(valid_obs & ~self.fresh)
         if stale.size:
             self._store(stale, self.project(stale, X[self.point[stale]])[0])
-        residuals = np.where(valid_obs[:, None], self.res, np.nan)
-
-        obs = np.flatnonzero(inlier & valid_obs)
-        pt = self.point[obs]
+        if simple:
+            residuals = self.res  # this call's own array, every row at the solution
+            pt, centre, ray, res_u = self.point, self.centre, self.ray, residuals[:, 0]
+        else:
+            residuals = np.where(valid_obs[:, None], self.res, np.nan)
+            obs = np.flatnonzero(inlier & valid_obs)
+            pt, centre, ray, res_u = (
+                self.point[obs],
+                self.centre[obs],
+                self.ray[obs],
+                residuals[obs, 0],
+            )
         # Behind: against an observed ray (any model), or no projection (pinhole
         # models project NaN at zero or negative depth).
         with np.errstate(invalid="ignore"):
-            against = _rowdot(X[pt] - self.centre[obs], self.ray[obs]) <= 0
-        bad = against | ~np.isfinite(residuals[obs, 0])
-        status[(status == OK) & (np.bincount(pt[bad], minlength=P) > 0)] = BEHIND
+            bad = (_rowdot(X[pt] - centre, ray) <= 0) | ~np.isfinite(res_u)
+        if bad.any():
+            status[(status == OK) & (np.bincount(pt[bad], minlength=P) > 0)] = BEHIND
 
-        n_views = np.bincount(self.point[inlier], minlength=P)
+        n_views = self.views_per_point if simple else np.bincount(self.point[inlier], minlength=P)
         H = self.H
         need = (status == OK) & ~self.h_fresh
         if need.any():

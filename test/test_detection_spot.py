@@ -12,7 +12,13 @@ import pytest
 from render_helpers import add_spots, match, noise_frame, quantise, random_centres
 
 from uav_camera_array.detection import DetectionError, SpotDetector, SpotParams, make_detector
-from uav_camera_array.detection.spot import Background, cluster_points, estimate_background
+from uav_camera_array.detection.spot import (
+    Background,
+    _patches,
+    cluster_points,
+    estimate_background,
+)
+from uav_camera_array.types import Detections
 
 
 def _spot_frames(
@@ -328,3 +334,34 @@ def test_badly_shaped_predictions_are_refused():
 def test_factory_builds_the_configured_spot_detector():
     det = make_detector({"method": "spot", "spot": {"peak_sigma": 8.0}})
     assert isinstance(det, SpotDetector) and det.params.peak_sigma == 8.0
+
+
+def test_trusted_detections_equal_validated_ones():
+    # The detector's unchecked constructor builds what Detections() builds from
+    # float64 arrays of the right shapes: the same values, read-only arrays.
+    rng = np.random.default_rng(16)
+    uv, area, flux = rng.normal(size=(5, 2)), rng.uniform(1, 9, 5), rng.uniform(10, 90, 5)
+    ref = Detections(uv.copy(), area.copy(), flux.copy())
+    fast = Detections._trusted(uv.T.copy().T, area, flux)  # a transposed view, as the detector's
+    assert len(fast) == len(ref) == 5
+    for name in ("uv", "area", "intensity"):
+        a, b = getattr(fast, name), getattr(ref, name)
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+        assert not a.flags.writeable
+    assert len(Detections._trusted(np.zeros((0, 2)), np.zeros(0), np.zeros(0))) == 0
+
+
+def test_window_gather_by_flat_index_equals_slicing():
+    # Windows gathered through the flat-index view are the image's n x n slices,
+    # at every corner including the last row and column, for mono8 and mono16.
+    rng = np.random.default_rng(17)
+    for dtype in (np.uint8, np.uint16):
+        img = rng.integers(0, 1000, (37, 53)).astype(dtype)
+        h, w = img.shape
+        for n in (1, 5, 17):
+            x = np.r_[0, w - n, rng.integers(0, w - n + 1, 20)]
+            y = np.r_[h - n, 0, rng.integers(0, h - n + 1, 20)]
+            win = _patches(img, n)[y * w + x]
+            assert win.dtype == dtype
+            for k in range(x.size):
+                assert np.array_equal(win[k], img[y[k] : y[k] + n, x[k] : x[k] + n])

@@ -60,6 +60,21 @@ class Detections:
     def empty(cls) -> Detections:
         return cls(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
 
+    @classmethod
+    def _trusted(cls, uv: np.ndarray, area: np.ndarray, intensity: np.ndarray) -> Detections:
+        """A detector's own result, without the checks: ``uv`` (N, 2), ``area`` and
+        ``intensity`` (N,), all float64 arrays the caller owns and will not change.
+
+        The same object :class:`Detections` would build from them (read-only
+        arrays), for a detector's per-frame path where the validation costs
+        more than the detection's own arithmetic on a few spots.
+        """
+        self = object.__new__(cls)
+        for name, arr in (("uv", uv), ("area", area), ("intensity", intensity)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        return self
+
     def select(self, mask_or_index) -> Detections:
         return Detections(
             self.uv[mask_or_index], self.area[mask_or_index], self.intensity[mask_or_index]

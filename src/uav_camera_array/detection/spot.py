@@ -313,10 +313,11 @@ def estimate_background(
     # MAD start, then a clipped standard deviation. Integer data with little
     # noise can give a MAD of 0; the clip then starts from 0.5 DN.
     # The median as np.median computes it (mean of the two middle values), from a
-    # partition: without np.median's copy and NaN checks, which cost more here.
+    # sort: without np.median's copy and NaN checks, which cost more here (and a
+    # SIMD sort of a few thousand float32 beats a two-point partition).
     a = np.abs(d)
     n_d = a.size
-    mid = np.partition(a, [(n_d - 1) // 2, n_d // 2])
+    mid = np.sort(a)
     mad = 0.5 * (float(mid[(n_d - 1) // 2]) + float(mid[n_d // 2]))
     sd = max(_MAD_TO_SIGMA * mad, 0.5 * np.sqrt(2.0))
     inside = d[np.abs(d) < _CLIP * sd]
@@ -397,22 +398,20 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     return label[inverse]
 
 
-def _patches(image: np.ndarray, n: int, margin: int = 0) -> np.ndarray:
-    """The n x n windows of ``image`` as a read-only view (no copy), by top-left corner.
+def _patches(image: np.ndarray, n: int) -> np.ndarray:
+    """The n x n windows of ``image`` as a read-only view (no copy), by flat top-left index.
 
-    ``view[y, x]`` is the window whose top-left pixel is (x + margin, y + margin),
-    for 0 <= x, y <= side - n - 2 * margin: indexing it with K corners gathers K
-    windows in one call, without building a (K, n, n) index array (which costs
-    more than the copy itself).
+    ``view[y * w + x]`` is the window whose top-left pixel is (x, y), for
+    0 <= x <= w - n and 0 <= y <= h - n (w, h: the image's width and height;
+    other indices are windows that wrap around a row end, never asked for):
+    indexing it with K flat indices gathers K windows in one call, without
+    building a (K, n, n) index array (which costs more than the copy itself),
+    and one index array is cheaper to apply than a pair of them.
     """
     h, w = image.shape
     sy, sx = image.strides
     return np.ndarray(
-        (h - n - 2 * margin + 1, w - n - 2 * margin + 1, n, n),
-        image.dtype,
-        buffer=image,
-        offset=margin * (sy + sx),
-        strides=(sy, sx, sy, sx),
+        ((h - n) * w + w - n + 1, n, n), image.dtype, buffer=image, strides=(sx, sy, sx)
     )
 
 
@@ -447,7 +446,7 @@ def _windows(image: np.ndarray, pos: np.ndarray, half: int) -> tuple[np.ndarray,
             f"spot: window {n} px exceeds the {w}x{h} frame (spot.window / spot.roi_radius)"
         )
     top_left = np.minimum(np.maximum(pos - half, 0), [[w - n], [h - n]])
-    win = _patches(image, n)[top_left[1], top_left[0]]
+    win = _patches(image, n)[top_left[1] * w + top_left[0]]
     shift = top_left - (pos - half)
     return win, (shift if shift.any() else None)
 
@@ -785,11 +784,12 @@ class SpotDetector:
         corner = np.minimum(
             np.maximum(np.rint(pred.T).astype(np.int64) - (r + half), 0), corner_max
         )
-        search = _patches(img, ns, half)[corner[1], corner[0]].reshape(k, -1)  # (K, ns^2)
+        top = corner[1] * w + corner[0]
+        search = _patches(img, ns)[top + half * (w + 1)].reshape(k, -1)  # (K, ns^2)
         iy, ix = np.divmod(search.argmax(axis=1), ns)
         corner[0] += ix
         corner[1] += iy
-        win = _patches(img, 2 * half + 1)[corner[1], corner[0]]  # centred on the peaks
+        win = _patches(img, 2 * half + 1)[corner[1] * w + corner[0]]  # centred on the peaks
         peak = win[:, half, half]
         pos = corner + half  # (2, K): the peaks
         level = bg.at_pixels(pos[0], pos[1], (h, w))
@@ -848,9 +848,10 @@ class SpotDetector:
         half = p.window
         k = win.shape[0]
         local = _border_background(win, bg.at_points(pos) if level is None else level, bg.sigma)
-        local3 = local[:, None, None]
         g = win.astype(np.float64)  # then subtract: faster than a mixed-type subtraction
-        g -= local3
+        # On (K, n*n) views: one long inner loop per window instead of n short ones.
+        g2 = g.reshape(k, -1)
+        g2 -= local[:, None]
         if shift is None:
             peak_raw = win[:, half, half]
             peak = g[:, half, half]
@@ -862,9 +863,7 @@ class SpotDetector:
         if p.centroid == "gaussian":
             # Start the weight width at the spot's (see _HALF_MAX_AREA).
             n_half = np.add.reduce(
-                (g > 0.5 * peak[:, None, None]).reshape(k, -1).view(np.uint8),
-                axis=1,
-                dtype=np.uint16,
+                (g2 > 0.5 * peak[:, None]).view(np.uint8), axis=1, dtype=np.uint16
             )
             off, good = _gaussian_centroid(g, shift, p.psf_sigma, n_half=n_half)
         else:
@@ -889,17 +888,19 @@ class SpotDetector:
                     [(b.sum(axis=1) * ox).sum(axis=1) / nb, (b.sum(axis=2) * oy).sum(axis=1) / nb]
                 )
             good = np.isfinite(off).all(axis=0)
-        flux = np.add.reduce(g, axis=(1, 2))
+        flux = np.add.reduce(g2, axis=1)
         # A spot adds light: a window darker than its border on the whole (a
         # compression artefact, the edge of a bright region) is not one.
         ok &= good & (flux > 0)
         uv = (pos + off).T
+        # All float64 arrays of this call's own (area: a fresh copy by the
+        # callers), so the unchecked constructor gives what Detections() would.
         if np.count_nonzero(ok) == k and k <= p.max_spots:
-            return Detections(uv, area, flux)
+            return Detections._trusted(uv, area, flux)
         idx = np.flatnonzero(ok)
         if idx.size > p.max_spots:
             idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]
-        return Detections(uv[idx], area[idx], flux[idx])
+        return Detections._trusted(uv[idx], area[idx], flux[idx])
 
 
 def _elongation(x: np.ndarray, y: np.ndarray, label: np.ndarray, area: np.ndarray) -> np.ndarray:

@@ -616,18 +616,17 @@ class Associator:
         da, db = v.table[sa * N + i], v.table[sb * N + j]
         Ca, Cb = v.centers[sa], v.centers[sb]
         lam_a, lam_b, cos = _closest_approach(Ca, da, Cb, db)
+        X = 0.5 * ((Ca + lam_a[:, None] * da) + (Cb + lam_b[:, None] * db))
         lo = p.min_range
         ok = np.flatnonzero(
             (c <= gate) & (lam_a > lo) & (lam_b > lo) & (np.abs(cos) < self._cos_parallax)
         )
         if ok.size == 0:
             return np.zeros((0, 4), np.int64), np.zeros((0, 3))
-        X = 0.5 * ((Ca[ok] + lam_a[ok, None] * da[ok]) + (Cb[ok] + lam_b[ok, None] * db[ok]))
-        keep = _hungarian_by_pair(qi[ok], qj[ok], c[ok], gate, ia.size * N)
-        ok = ok[keep]
+        ok = ok[_hungarian_by_pair(qi[ok], qj[ok], c[ok], gate, ia.size * N)]
         seeds = np.empty((ok.size, 4), np.int64)
         seeds[:, 0], seeds[:, 1], seeds[:, 2], seeds[:, 3] = sa[ok], i[ok], sb[ok], j[ok]
-        return seeds, X[keep]
+        return seeds, X[ok]
 
     def _seed_pair_table(self) -> tuple[np.ndarray, np.ndarray]:
         """Which camera pairs seed groups, and every camera's partners by baseline (widest first).
@@ -919,19 +918,22 @@ def _closest_approach(Ca, da, Cb, db) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return (cos * e - d) / denom, (e - cos * d) / denom, cos
 
 
-def _dense_rank(keys: np.ndarray, size: int) -> tuple[np.ndarray, int]:
-    """``np.unique(keys, return_inverse=True)``'s inverse and the count of distinct keys,
-    for keys in ``[0, size)``, by a lookup table (no sort)."""
-    seen = np.zeros(size, bool)
-    seen[keys] = True
-    rank = np.cumsum(seen) - 1
-    return rank[keys], int(rank[-1]) + 1 if size else 0
+def _dense_rank(keys: np.ndarray) -> tuple[np.ndarray, int]:
+    """``np.unique(keys, return_inverse=True)``'s inverse and the count of distinct keys."""
+    order = np.argsort(keys, kind="stable")
+    sk = keys[order]
+    step = np.empty(sk.size, np.int64)
+    step[:1] = 0
+    np.not_equal(sk[1:], sk[:-1], out=step[1:])
+    rank = np.empty(sk.size, np.int64)
+    rank[order] = np.cumsum(step)
+    return rank, int(step.sum()) + 1
 
 
 def _hungarian_by_pair(
     rkey: np.ndarray, ckey: np.ndarray, cost: np.ndarray, gate: float, size: int
 ) -> np.ndarray:
-    """Which gated candidates the per-pair Hungarian solutions keep.
+    """Which gated candidates the per-pair Hungarian solutions keep (a boolean mask).
 
     ``rkey`` / ``ckey``: each candidate's row and column as ``pair * N + index``,
     in ``[0, size)``. Candidates that share their row and column with no other
@@ -949,8 +951,8 @@ def _hungarian_by_pair(
     if sel.size == 0:
         return keep
     # Uncontested candidates are 1x1 problems of their own: only the contested go in.
-    ri, nr = _dense_rank(rkey[sel], size)
-    ci, nc = _dense_rank(ckey[sel], size)
+    ri, nr = _dense_rank(rkey[sel])
+    ci, nc = _dense_rank(ckey[sel])
     big = gate * 1e3 + 1.0
     m = np.full((nr, nc), big)
     m[ri, ci] = cost[sel]

@@ -20,7 +20,7 @@ from scipy.special import chdtri
 
 from ..config import from_parameters, param
 from ..selection import SelectionParams
-from ..triangulation import Triangulation, TriangulationParams, triangulate, triangulate_rays
+from ..triangulation import OK, Triangulation, TriangulationParams, triangulate, triangulate_rays
 from ..types import Observations, TrackSet
 from .tracker import Tracker, TrackingError, TrackingParams
 
@@ -133,24 +133,24 @@ class TrackerStage:
         degrees of freedom for a group of ``n`` right views.
         """
         s = self.params.triangulation
-        ok = self._consistent(tri) if s.consistency > 0 else True
-        return ok & (
-            np.asarray(tri.valid, bool)
-            & (np.asarray(tri.rms) <= s.max_rms_px)
-            & (np.asarray(tri.n_views) >= s.min_views)
-        )
-
-    def _consistent(self, tri: Triangulation) -> np.ndarray:
-        s = self.params.triangulation
         n = np.asarray(tri.n_views, np.int64)
+        rms = np.asarray(tri.rms)
+        # (rms is NaN where the status is not OK: those compare False.)
+        with np.errstate(invalid="ignore"):
+            ok = (rms <= s.max_rms_px) & (n >= s.min_views)
+            if s.consistency > 0:
+                ok &= self._consistent(n, rms)
+        return ok & (np.asarray(tri.status) == OK)
+
+    def _consistent(self, n: np.ndarray, rms: np.ndarray) -> np.ndarray:
+        s = self.params.triangulation
         dof = np.maximum(2 * n - 3, 1)
         if self._chi2_cache.shape[0] <= dof.max(initial=0):
             self._chi2_cache = chdtri(np.arange(1, 2 * dof.max() + 2), 1.0 - s.consistency).astype(
                 float
             )
         limit = self._chi2_cache[dof - 1]
-        with np.errstate(invalid="ignore"):
-            return n * np.asarray(tri.rms) ** 2 / s.sigma_px**2 <= limit
+        return n * rms**2 / s.sigma_px**2 <= limit
 
     def push(self, obs: Observations) -> TrackSet:
         """Track one frame set's observations; returns the tracks at ``obs.stamp``.

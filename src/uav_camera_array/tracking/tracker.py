@@ -168,21 +168,25 @@ class Tracker:
         # 2. update the associated tracks
         xu, Pu = self.updater.update(x[ti], P[ti], z[pi], R[pi])
         x[ti], P[ti] = xu, Pu
-        assigned = np.full(len(tracks), -1, np.int64)
-        assigned[ti] = pi
+        assigned = [-1] * len(tracks)
+        for k, j in zip(ti.tolist(), pi.tolist()):
+            assigned[k] = j
+        # The hits' points (rows of one copy, shared by a track's two records) and
+        # their noise diagonals as floats (cheaper than per-row NumPy calls here).
+        points = z.copy()
+        diag = np.einsum("kii->ki", R).tolist()
         # 3. the rest keep their prediction (coast)
-        for k, track in enumerate(tracks):
-            track.x, track.P, track.stamp = x[k], P[k], stamp
-            j = int(assigned[k])
+        for track, xk, Pk, j in zip(tracks, x, P, assigned):
+            track.x, track.P, track.stamp = xk, Pk, stamp
             track.window.append(j >= 0)
             if j >= 0:
                 track.hits += 1
                 track.misses = 0
                 track.last_hit = stamp
-                rx, ry, rz = R[j].diagonal().tolist()  # floats: cheaper than np.trace here
-                track.history.append((stamp, z[j].copy(), math.sqrt((rx + ry + rz) / 3.0)))
+                rx, ry, rz = diag[j]
+                track.history.append((stamp, points[j], math.sqrt((rx + ry + rz) / 3.0)))
                 if self.clutter.enabled:
-                    track.recent.append((stamp, z[j].copy()))
+                    track.recent.append((stamp, points[j]))
             else:
                 track.misses += 1
             while track.recent and track.recent[0][0] < stamp - self.clutter.static_time:

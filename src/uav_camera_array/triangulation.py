@@ -425,8 +425,15 @@ def _normal_equations(
     a, b = Jt[0], Jt[1]
     L = J.shape[0]
     cols = np.empty((6 if r is None else 9, L))
-    np.multiply(a[_UI], a[_UJ], out=cols[:6])
-    cols[:6] += b[_UI] * b[_UJ]
+    if L <= _PER_CAMERA_ROWS:
+        # Few sightings: the six products in one call on gathered rows.
+        np.multiply(a[_UI], a[_UJ], out=cols[:6])
+        cols[:6] += b[_UI] * b[_UJ]
+    else:
+        # Many: row by row, without the gathers' copies (the same products).
+        for m, (i, j) in enumerate(_UPPER):
+            np.multiply(a[i], a[j], out=cols[m])
+            cols[m] += b[i] * b[j]
     if r is not None:
         rt = np.ascontiguousarray(r.T)
         np.multiply(a, rt[0], out=cols[6:])

@@ -477,17 +477,14 @@ def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
     singular. Batches of at most ``_SMALL_BATCH`` systems all go to
     ``np.linalg.solve`` (LU with partial pivoting, at least as accurate as the
     adjugate), which there costs less than the closed form's elementwise calls.
-    Non-finite systems give NaN rows.
+    Non-finite systems give NaN rows (from LAPACK: rows with a NaN; the callers
+    test whole rows).
     """
     if H.shape[0] <= _SMALL_BATCH:
         try:
-            x = np.linalg.solve(H, b[..., None])[..., 0]
+            return np.linalg.solve(H, b[..., None])[..., 0]
         except np.linalg.LinAlgError:
             pass  # an exactly singular system: the general path below handles it
-        else:
-            if not np.isfinite(x).all():
-                x[~np.isfinite(x).all(axis=1)] = np.nan  # LAPACK leaves some entries finite
-            return x
     inv, det = _adjugate_3x3(H)
     with np.errstate(invalid="ignore"):
         easy = det > 1e-10 * np.abs(H[:, 0, 0] * H[:, 1, 1] * H[:, 2, 2])
@@ -674,7 +671,7 @@ class _Problem:
         idx = self.point[use]
         d = self.ray[use]
         mean = _segment_sum(idx, d, self.n_points)
-        norm = np.linalg.norm(mean, axis=1)
+        norm = np.sqrt(np.add.reduce(mean * mean, axis=1))  # np.linalg.norm's sum, sans wrapper
         with np.errstate(invalid="ignore", divide="ignore"):
             mean /= norm[:, None]
         cos = np.einsum("ij,ij->i", d, mean[idx])

@@ -126,3 +126,23 @@ def test_vibe_reinitialises_on_a_resolution_change():
     det.detect(quantise(noise_frame(rng, (60, 80), 100.0, 1.0)))
     assert len(det.detect(quantise(noise_frame(rng, (70, 90), 180.0, 1.0)))) == 0
     assert det.model.shape[1:] == (70, 90)
+
+
+def test_the_streams_usual_frame_takes_the_fast_path_with_the_same_result():
+    # After the first frame, a C-contiguous frame of the same size and dtype is
+    # returned as it is; a strided view, another dtype or another size still
+    # goes through the checks (copied to contiguous, reported as a change).
+    s = FrameSanitizer("cam1")
+    img = _frame()
+    out, changed = s(img)
+    assert out is img and not changed
+    again, changed = s(_frame())
+    assert not changed and again.flags.c_contiguous and np.array_equal(again, img)
+    wide = np.zeros((64, 160), np.uint8)
+    view, changed = s(wide[:, ::2])
+    assert not changed and view.flags.c_contiguous and view.shape == (64, 80)
+    out16, changed = s(_frame(dtype=np.uint16))
+    assert changed and out16.dtype == np.uint16
+    assert s.frames == 4
+    with pytest.raises(DetectionError, match="frame 5"):
+        s(np.zeros((20, 20), np.float32))

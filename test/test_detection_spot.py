@@ -327,8 +327,20 @@ def test_predictions_outside_the_image_or_nan_are_ignored():
 def test_badly_shaped_predictions_are_refused():
     img, _ = _roi_scene()
     det = SpotDetector()
-    with pytest.raises(DetectionError, match="predicted_uv"):
-        det.detect(img, np.zeros((3, 3)))
+    for bad in (np.zeros((3, 3)), np.zeros(5), np.zeros((2, 2, 2))):
+        with pytest.raises(DetectionError, match="predicted_uv"):
+            det.detect(img, bad)
+
+
+def test_flat_predictions_are_read_as_uv_pairs():
+    img, truth = _roi_scene()
+    pairs = SpotDetector(SpotParams(full_frame_interval=100))
+    flat = SpotDetector(SpotParams(full_frame_interval=100))
+    pairs.detect(img)
+    flat.detect(img)
+    a, b = pairs.detect(img, truth), flat.detect(img, truth.ravel().tolist())
+    assert not pairs.last_full_frame and not flat.last_full_frame
+    assert np.array_equal(a.uv, b.uv) and np.array_equal(a.intensity, b.intensity)
 
 
 def test_factory_builds_the_configured_spot_detector():

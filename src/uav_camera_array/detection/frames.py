@@ -70,6 +70,15 @@ class FrameSanitizer:
                 mono8/mono16 meaning (float, signed with negative values, complex).
         """
         self.frames += 1
+        if (
+            type(image) is np.ndarray
+            and image.shape == self.shape
+            and image.dtype == self.dtype
+            and image.flags.c_contiguous
+        ):
+            # The stream's usual frame: a C-contiguous mono array of the size and
+            # dtype already accepted, which every check below passes unchanged.
+            return image, False
         where = f"{self.name}: frame {self.frames}"
         if image is None:
             raise DetectionError(f"{where}: no image (empty frame)")

@@ -644,11 +644,12 @@ class SpotDetector:
         pred = None
         if predicted_uv is not None:
             pred = np.asarray(predicted_uv, dtype=np.float64)
-            if pred.size % 2 or (pred.ndim == 2 and pred.shape[1] != 2) or pred.ndim > 2:
-                raise DetectionError(
-                    f"{self.frames.name}: predicted_uv: expected shape (M, 2), got {pred.shape}"
-                )
-            pred = pred.reshape(-1, 2)
+            if pred.ndim != 2 or pred.shape[1] != 2:  # (M, 2) as given needs no reshape
+                if pred.size % 2 or pred.ndim >= 2:
+                    raise DetectionError(
+                        f"{self.frames.name}: predicted_uv: expected shape (M, 2), got {pred.shape}"
+                    )
+                pred = pred.reshape(-1, 2)
         roi_due = self.background is not None and self._since_full < p.full_frame_interval
         if pred is not None and roi_due:
             found, lost = self._detect_roi(img, pred)

@@ -205,14 +205,15 @@ class Tracker:
         kept = self._drop_duplicates(kept)
         self.deleted += len(tracks) - len(kept)
         # 5. initiate from what no track explained
-        free = np.ones(z.shape[0], bool)
-        free[pi] = False
-        occupied = np.array([t.x[:3] for t in kept]).reshape(-1, 3)
-        kept.extend(
-            self.initiator.initiate(
-                stamp, z[free], R[free], occupied, self.clutter.array(), self.clutter.radius
+        if pi.size < z.shape[0]:  # (every point explained: nothing to start from)
+            free = np.ones(z.shape[0], bool)
+            free[pi] = False
+            occupied = np.array([t.x[:3] for t in kept]).reshape(-1, 3)
+            kept.extend(
+                self.initiator.initiate(
+                    stamp, z[free], R[free], occupied, self.clutter.array(), self.clutter.radius
+                )
             )
-        )
         self.tracks = kept
         self.stamp = stamp
         return self.track_set()

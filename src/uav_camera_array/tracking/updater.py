@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+_EYE6 = np.eye(6)[None]
+_EYE6.setflags(write=False)
+
 
 class KalmanUpdater:
     """Batched linear Kalman update for a position-only measurement ``H = [I 0]``."""
@@ -35,7 +38,7 @@ class KalmanUpdater:
         # K = P H^T S^-1, solved rather than inverted.
         gain = np.transpose(np.linalg.solve(S, np.transpose(PHt, (0, 2, 1))), (0, 2, 1))
         xn = x + np.einsum("kij,kj->ki", gain, nu)
-        IKH = np.repeat(np.eye(6)[None], x.shape[0], axis=0)  # (np.tile is slower)
+        IKH = np.repeat(_EYE6, x.shape[0], axis=0)  # (np.tile is slower)
         IKH[:, :, :3] -= gain
         Pn = IKH @ P @ np.transpose(IKH, (0, 2, 1)) + gain @ R @ np.transpose(gain, (0, 2, 1))
         Pn = 0.5 * (Pn + np.transpose(Pn, (0, 2, 1)))

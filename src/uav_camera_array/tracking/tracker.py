@@ -235,8 +235,9 @@ class Tracker:
         if not live:
             return np.zeros(0, np.int64), np.zeros((0, 3))
         ids = np.array([t.track_id for t in live], np.int64)
-        pos = np.array([t.x[:3] + t.x[3:] * (stamp - t.stamp) for t in live])
-        return ids, pos
+        x = np.array([t.x for t in live])
+        dt = np.array([stamp - t.stamp for t in live])
+        return ids, x[:, :3] + x[:, 3:] * dt[:, None]
 
     # ------------------------------------------------------------------ internals
 

@@ -69,10 +69,9 @@ class ConstantVelocityPredictor:
         q = self.sigma_a**2
         xp = x.copy()
         xp[:, :3] += dt[:, None] * x[:, 3:]
-        FP = P.copy()
-        FP[:, :3, :] += t * P[:, 3:, :]  # F P
-        Pp = FP.copy()
-        Pp[:, :, :3] += t * FP[:, :, 3:]  # (F P) F^T
+        Pp = P.copy()
+        Pp[:, :3, :] += t * P[:, 3:, :]  # F P
+        Pp[:, :, :3] += t * Pp[:, :, 3:]  # (F P) F^T in place: it reads columns it keeps
         # + Q, as one sum over the three blocks' patterns (each entry gets its one
         # nonzero term plus zeros: the same sums as adding each block in place).
         c4, c3, c2 = q * a**4 / 4.0, q * a**3 / 2.0, q * a**2

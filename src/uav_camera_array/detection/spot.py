@@ -338,6 +338,10 @@ def estimate_background(
     return Background(level=level, tile=ts * step, sigma=float(sigma))
 
 
+# Offsets of the (up to) three cells below a cell among the sorted cells (cluster_points).
+_BELOW = np.arange(3)[:, None]
+
+
 def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     """Single-linkage labels of pixel positions on a grid of cells of side J (eq. 4).
 
@@ -372,29 +376,30 @@ def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
     # last occupied one, so a key +-1 never wraps onto a cell of another row.
     # Cells are sorted: the right neighbour, if any, is the next cell; the ones
     # below (keys t-1, t, t+1 with t = cell + ncx) are the (up to) three cells
-    # from the first one not below t-1: one search for all three.
+    # from the first one not below t-1: one search for all three. Reads past
+    # the last cell land on a sentinel key above every t+1, so never hit.
     right = np.flatnonzero(cells[1:] == cells[:-1] + 1)
     low = cells + (ncx - 1)
     start = np.searchsorted(cells, low)
-    nxt = np.minimum(start[None, :] + np.arange(3)[:, None], n - 1)  # (3, n)
-    hit = cells[nxt] <= low + 2  # >= low by the search
-    hit &= start[None, :] + np.arange(3)[:, None] < n
+    nxt = start + _BELOW  # (3, n)
+    hit = np.concatenate([cells, cells[-1:] + (ncx + 2)])[np.minimum(nxt, n)] <= low + 2
     below_a = np.nonzero(hit)[1]  # the cell of each edge: hit's column
     a = np.concatenate([right, below_a])
     b = np.concatenate([right + 1, nxt[hit]])
     if a.size == 0:
         return inverse
-    # Min-label propagation along cell adjacencies with pointer jumping: a few
-    # passes for blob-shaped clusters.
+    # Min-label propagation along cell adjacencies with pointer jumping, in
+    # place: labels only fall, and each is the index of a cell of the same
+    # cluster, so once both ends of every edge agree each cluster carries one
+    # label, which is then its first cell's (the one that cannot fall below
+    # its own index). A few passes for blob-shaped clusters.
     label = np.arange(n)
-    while True:
-        new = label.copy()
-        np.minimum.at(new, b, label[a])
-        np.minimum.at(new, a, label[b])
-        new = new[new[new]]
-        if np.array_equal(new, label):
-            break
-        label = new
+    la, lb = a, b  # label[a], label[b] of the starting labels
+    while np.count_nonzero(la != lb):
+        np.minimum.at(label, b, la)
+        np.minimum.at(label, a, lb)
+        label = label[label[label]]
+        la, lb = label[a], label[b]
     return label[inverse]
 
 

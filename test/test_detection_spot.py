@@ -14,6 +14,7 @@ from render_helpers import add_spots, match, noise_frame, quantise, random_centr
 from uav_camera_array.detection import DetectionError, SpotDetector, SpotParams, make_detector
 from uav_camera_array.detection.spot import (
     Background,
+    _elongation,
     _patches,
     cluster_points,
     estimate_background,
@@ -377,3 +378,19 @@ def test_window_gather_by_flat_index_equals_slicing():
             assert win.dtype == dtype
             for k in range(x.size):
                 assert np.array_equal(win[k], img[y[k] : y[k] + n, x[k] : x[k] + n])
+
+
+def test_elongation_of_a_subset_of_clusters_equals_that_of_all():
+    # The full-frame search measures only the clusters still in the running:
+    # their ratios must be those computed with every cluster present, bit for bit.
+    rng = np.random.default_rng(18)
+    x = rng.integers(0, 400, 3000)
+    y = rng.integers(0, 400, 3000)
+    label = cluster_points(x, y, 3.0)
+    area = np.bincount(label)
+    every = _elongation(x, y, label, area)
+    keep = rng.random(area.size) < 0.3
+    sel = keep[label]
+    some = _elongation(x[sel], y[sel], label[sel], area)
+    assert np.array_equal(some[keep], every[keep])
+    assert np.all(some[~keep] == 1.0)

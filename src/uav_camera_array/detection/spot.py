@@ -319,10 +319,10 @@ def estimate_background(
     n_d = a.size
     mid = np.sort(a)
     mad = 0.5 * (float(mid[(n_d - 1) // 2]) + float(mid[n_d // 2]))
-    sd = max(_MAD_TO_SIGMA * mad, 0.5 * np.sqrt(2.0))
-    inside = d[np.abs(d) < _CLIP * sd]
+    sd = max(_MAD_TO_SIGMA * mad, 0.5 * math.sqrt(2.0))
+    inside = d[a < _CLIP * sd]
     var = float(np.dot(inside, inside) / inside.size) if inside.size else 0.0
-    sigma = max(float(np.sqrt(var / _CLIP_VAR_KEPT / 2.0)), min_noise, 1e-6)
+    sigma = max(math.sqrt(var / _CLIP_VAR_KEPT / 2.0), min_noise, 1e-6)
     sh, sw = s.shape
     ty, tx = -(-sh // ts), -(-sw // ts)
     if ty * ts != sh or tx * ts != sw:
@@ -732,7 +732,11 @@ class SpotDetector:
                 np.stack([px[cand], py[cand]]), img.shape
             ) >= (p.peak_sigma - 1.0) * bg.sigma
         if p.max_elongation < np.inf and ok.any():
-            ok &= _elongation(x, y, label, area) <= p.max_elongation
+            # Only the pixels of clusters still in the running (a few dozen of
+            # hundreds): each cluster's moments are sums over its own pixels in
+            # frame order, the same numbers whichever other clusters are left out.
+            sel = ok[label]
+            ok &= _elongation(x[sel], y[sel], label[sel], area) <= p.max_elongation
         if not ok.any():
             return Detections.empty()
         idx = np.flatnonzero(ok)
@@ -910,7 +914,11 @@ class SpotDetector:
 
 
 def _elongation(x: np.ndarray, y: np.ndarray, label: np.ndarray, area: np.ndarray) -> np.ndarray:
-    """Ratio of principal-axis lengths of each cluster's pixel set (1 for a disc)."""
+    """Ratio of principal-axis lengths of each cluster's pixel set (1 for a disc).
+
+    ``x``, ``y``, ``label``: the pixels of any set of whole clusters (a cluster
+    left out gets 1); ``area``: every cluster's pixel count.
+    """
     n = np.maximum(area, 1).astype(np.float64)
     xf = x.astype(np.float64)
     yf = y.astype(np.float64)

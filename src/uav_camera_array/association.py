@@ -441,7 +441,7 @@ class Associator:
         )
         self._pair_ok, self._partner_rank = self._seed_pair_table()
         self.bank = CameraBank.of(self.cameras)
-        self._pair_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self._pair_cache: dict[bytes, tuple[np.ndarray, ...]] = {}
 
     # ------------------------------------------------------------------ public
 
@@ -512,9 +512,9 @@ class Associator:
         if not found:
             empty = np.zeros(0, np.int64)
             return self._views(empty, empty, np.zeros((0, 0, 2)), np.zeros((0, 0, 3)))
-        # In camera order, zero-padded per camera (NaN pixels past each camera's
-        # count); all cameras' detections undistorted in one call (camera.CameraBank;
-        # NaN pixels give NaN bearings) and rotated to the world in one product.
+        # In camera order, padded per camera with NaN pixels past each camera's count;
+        # all cameras' detections undistorted in one call (camera.CameraBank; NaN
+        # pixels give NaN bearings) and rotated to the world in one product.
         found.sort(key=lambda f: f[0])
         present = np.array([i for i, _ in found], np.int64)
         count = np.array([len(u) for _, u in found], np.int64)
@@ -704,11 +704,11 @@ class Associator:
         found and the squared distances ``|X - C|^2`` (S, n): ``f^2 (1 - dot^2 /
         dist2)`` is a found view's squared reprojection error.
 
-        ``(X - C) . r = X . r - C . r``: one matrix product of the points, extended
-        by -1, with every ray extended by its (per frame set) ``C . r``. The gate ``f * sin(angle) <=
-        gate`` is tested as ``cos^2 >= 1 - (gate / f)^2`` on the unnormalised dot
-        product (``dot * |dot| > cos^2 * |X - C|^2``, which also asks the point to be
-        in front): no square root, no division, no error array.
+        ``(X - C) . r = X . r - C . r``: one matrix product of the points, extended by
+        -1, with every ray, extended by its (per frame set) ``C . r``. The gate ``f *
+        sin(angle) <= gate`` is tested as ``cos^2 >= 1 - (gate / f)^2`` on the
+        unnormalised dot product (``dot * |dot| > cos^2 * |X - C|^2``, which also asks
+        the point to be in front): no square root, no division, no error array.
         """
         S, n, N = X.shape[0], v.n, v.rays.shape[1]
         Xe = np.empty((S, 4))

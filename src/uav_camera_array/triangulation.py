@@ -763,10 +763,11 @@ class _Problem:
         K = pts.size
         self.fresh[todo[self.point]] = False
         self.h_fresh[todo] = False
-        obs = self.select(todo[self.point] & inlier)
         if K == self.n_points:  # every point (the first solve): local is global
+            obs = self.by_camera if inlier.all() else self.select(inlier)
             local = self.point[obs]
         else:
+            obs = self.select(todo[self.point] & inlier)
             pos = np.full(self.n_points, -1)
             pos[pts] = np.arange(K)
             local = pos[self.point[obs]]
@@ -1084,9 +1085,10 @@ class _Problem:
         simple = finite.all() and inlier.all()
         valid_obs = True if simple else finite[self.point]
         # Rejected sightings (and any left stale) still get a residual at the solution.
-        stale = self.select(valid_obs & ~self.fresh)
-        if stale.size:
-            self._store(stale, self.project(stale, X[self.point[stale]])[0])
+        if not (simple and self.fresh.all()):
+            stale = self.select(valid_obs & ~self.fresh)
+            if stale.size:
+                self._store(stale, self.project(stale, X[self.point[stale]])[0])
         if simple:
             residuals = self.res  # this call's own array, every row at the solution
             pt, centre, ray, res_u = self.point, self.centre, self.ray, residuals[:, 0]
@@ -1109,7 +1111,7 @@ class _Problem:
         n_views = self.views_per_point if simple else np.bincount(self.point[inlier], minlength=P)
         H = self.H
         need = (status == OK) & ~self.h_fresh
-        if need.any():
+        if not self.h_fresh.all() and need.any():
             o = self.select(need[self.point] & inlier)
             H_need, _ = _normal_equations(
                 self.point[o], self.project(o, X[self.point[o]])[1], None, P

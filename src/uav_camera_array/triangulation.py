@@ -184,8 +184,9 @@ def triangulate(
     # Sightings whose pixel does not undistort (outside a fisheye's image circle)
     # carry no ray and cannot be used.
     inlier = np.all(np.isfinite(prob.ray), axis=1)
-    status[prob.n_cameras(inlier) < params.min_views] = FEW_VIEWS
-    status[(status == OK) & (prob.parallax_deg(inlier) < params.min_parallax_deg)] = PARALLEL
+    use = slice(None) if inlier.all() else inlier  # (a view instead of a masked copy)
+    status[prob.n_cameras(use) < params.min_views] = FEW_VIEWS
+    status[(status == OK) & (prob.parallax_deg(use) < params.min_parallax_deg)] = PARALLEL
 
     todo = status == OK
     X, status = prob.solve(todo, inlier, X, status, params)
@@ -655,16 +656,16 @@ class _Problem:
 
     # ------------------------------------------------------------ per-point tests
 
-    def n_cameras(self, use: np.ndarray) -> np.ndarray:
-        """(P,) number of distinct cameras among the used sightings of each point."""
+    def n_cameras(self, use: np.ndarray | slice) -> np.ndarray:
+        """(P,) number of distinct cameras among the used sightings (mask or slice) of each point."""
         n_cam = len(self.cameras)
         seen = np.bincount(
             self.point[use] * n_cam + self.camera[use], minlength=self.n_points * n_cam
         )
         return (seen.reshape(self.n_points, n_cam) > 0).sum(axis=1)
 
-    def parallax_deg(self, use: np.ndarray) -> np.ndarray:
-        """(P,) twice the largest angle between a used ray and the rays' mean direction.
+    def parallax_deg(self, use: np.ndarray | slice) -> np.ndarray:
+        """(P,) twice the largest angle between a used ray (mask or slice) and the rays' mean direction.
 
         For two views this is the angle between the rays; it is 0 for parallel rays.
         """

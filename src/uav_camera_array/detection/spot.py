@@ -723,14 +723,15 @@ class SpotDetector:
         first = best & ((1 << 22) - 1)
         px, py = x[first].astype(np.int64), y[first].astype(np.int64)
         ok = (area >= p.min_area) & (area <= p.max_area)
+        cand_level = None
         if p.threshold <= 0:
             # Cheap pre-test against the tile background (the final one uses the
             # window's border); 1 sigma of slack for the difference between the two.
             # Only on clusters within the area limits (most are single noise pixels).
+            # The peaks' levels are kept for the refinement (the same numbers).
             cand = np.flatnonzero(ok)
-            ok[cand] = (best[cand] >> 22) - bg.at_points(
-                np.stack([px[cand], py[cand]]), img.shape
-            ) >= (p.peak_sigma - 1.0) * bg.sigma
+            cand_level = bg.at_points(np.stack([px[cand], py[cand]]), img.shape)
+            ok[cand] = (best[cand] >> 22) - cand_level >= (p.peak_sigma - 1.0) * bg.sigma
         if p.max_elongation < np.inf and ok.any():
             # Only the pixels of clusters still in the running (a few dozen of
             # hundreds): each cluster's moments are sums over its own pixels in
@@ -744,7 +745,9 @@ class SpotDetector:
             idx = idx[
                 np.argsort(-val[first[idx]].astype(np.int64), kind="stable")[: 4 * p.max_spots]
             ]
-        return self._refine(img, px[idx], py[idx], area[idx].astype(np.float64), bg)
+        # idx is a subset of cand (both ascending): its levels are looked up, not recomputed.
+        level = None if cand_level is None else cand_level[np.searchsorted(cand, idx)]
+        return self._refine(img, px[idx], py[idx], area[idx].astype(np.float64), bg, level)
 
     # ------------------------------------------------------------------ ROI
 
@@ -833,12 +836,21 @@ class SpotDetector:
     # ------------------------------------------------------------------ sub-pixel
 
     def _refine(
-        self, img: np.ndarray, px: np.ndarray, py: np.ndarray, area: np.ndarray, bg: Background
+        self,
+        img: np.ndarray,
+        px: np.ndarray,
+        py: np.ndarray,
+        area: np.ndarray,
+        bg: Background,
+        level: np.ndarray | None = None,
     ) -> Detections:
+        """Refine candidates with peaks at (px, py); ``level``: the background there, if known."""
         pos = np.stack([px, py])
         win, shift = _windows(img, pos, self.params.window)
-        # Peaks are pixels of the frame: the per-stream level tables apply.
-        return self._refine_windows(win, shift, pos, area, bg, bg.at_points(pos, img.shape))
+        if level is None:
+            # Peaks are pixels of the frame: the per-stream level tables apply.
+            level = bg.at_points(pos, img.shape)
+        return self._refine_windows(win, shift, pos, area, bg, level)
 
     def _refine_windows(
         self,

@@ -450,9 +450,10 @@ def _windows(image: np.ndarray, pos: np.ndarray, half: int) -> tuple[np.ndarray,
         raise DetectionError(
             f"spot: window {n} px exceeds the {w}x{h} frame (spot.window / spot.roi_radius)"
         )
-    top_left = np.minimum(np.maximum(pos - half, 0), [[w - n], [h - n]])
+    centred = pos - half
+    top_left = np.minimum(np.maximum(centred, 0), np.array([[w - n], [h - n]]))
     win = _patches(image, n)[top_left[1] * w + top_left[0]]
-    shift = top_left - (pos - half)
+    shift = top_left - centred
     return win, (shift if shift.any() else None)
 
 
@@ -802,7 +803,8 @@ class SpotDetector:
         iy, ix = np.divmod(search.argmax(axis=1), ns)
         corner[0] += ix
         corner[1] += iy
-        win = _patches(img, 2 * half + 1)[corner[1] * w + corner[0]]  # centred on the peaks
+        top = corner[1] * w + corner[0]  # of the centroid windows, one per peak
+        win = _patches(img, 2 * half + 1)[top]  # centred on the peaks
         peak = win[:, half, half]
         pos = corner + half  # (2, K): the peaks
         level = bg.at_pixels(pos[0], pos[1], (h, w))
@@ -822,7 +824,7 @@ class SpotDetector:
             dtype=np.uint16 if ns < 256 else np.uint32,
         ).astype(np.float64)
         if k > 1:
-            key = pos[1] * w + pos[0]
+            key = top  # one per peak position
             if np.count_nonzero(key[:, None] == key) > k:
                 # Two predictions on one target: keep the first.
                 order = np.argsort(key, kind="stable")

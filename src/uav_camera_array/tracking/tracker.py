@@ -166,8 +166,12 @@ class Tracker:
         tier = np.array([0 if t.confirmed else 1 for t in tracks], np.int64)
         ti, pi, _ = self.associator.associate(x, P, z, R, tier)
         # 2. update the associated tracks
-        xu, Pu = self.updater.update(x[ti], P[ti], z[pi], R[pi])
-        x[ti], P[ti] = xu, Pu
+        if ti.size == len(tracks) and (ti == np.arange(ti.size)).all():
+            # Every track hit, in order (the usual frame set): no gather and scatter.
+            x, P = self.updater.update(x, P, z[pi], R[pi])
+        else:
+            xu, Pu = self.updater.update(x[ti], P[ti], z[pi], R[pi])
+            x[ti], P[ti] = xu, Pu
         assigned = [-1] * len(tracks)
         for k, j in zip(ti.tolist(), pi.tolist()):
             assigned[k] = j

@@ -603,17 +603,17 @@ class Associator:
         qi, j = np.divmod(flat, N)  # qi = q * N + i: the row's place in the (Q, N) arrays
         q, i = np.divmod(qi, N)
         qj = qi + (j - i)  # the column's place
+        da, db = Ra.reshape(-1, 3)[qi], Rb.reshape(-1, 3)[qj]
         if p.epipolar_metric == "image":
             c = cost.reshape(-1)[flat]
         else:
             # The exact (float64) triple products of the candidates.
-            tp = np.abs(np.einsum("mk,mk->m", na.reshape(-1, 3)[qi], Rb.reshape(-1, 3)[qj]))
+            tp = np.abs(np.einsum("mk,mk->m", na.reshape(-1, 3)[qi], db))
             c = tp * (fb[q] / la.reshape(-1)[qi] + fa[q] / lb.reshape(-1)[qj])
         # Closest approach of the two rays: in front of both cameras, with enough
         # parallax; its midpoint is the seed's point. (Formed for the few candidates
         # just over the gate too: one filter for both tests.)
         sa, sb = ia[q], ib[q]
-        da, db = v.table[sa * N + i], v.table[sb * N + j]
         Ca, Cb = v.centers[sa], v.centers[sb]
         lam_a, lam_b, cos = _closest_approach(Ca, da, Cb, db)
         X = 0.5 * ((Ca + lam_a[:, None] * da) + (Cb + lam_b[:, None] * db))

@@ -501,3 +501,18 @@ def test_pair_seeds_are_the_per_pair_gated_hungarian_matches(cluttered):
         for s, k in ((a, i), (b, j)):
             off = x - v.centers[s]
             assert np.linalg.norm(off - (off @ v.rays[s, k]) * v.rays[s, k]) < 0.5
+
+
+def test_dense_ranks_are_np_unique_inverses():
+    from uav_camera_array.association import _dense_rank
+
+    rng = np.random.default_rng(6)
+    keys = rng.integers(0, 30, 40)
+    ref_u, ref_inv = np.unique(keys, return_inverse=True)
+    rank, count = _dense_rank(keys)
+    np.testing.assert_array_equal(rank, ref_inv)
+    assert count == ref_u.size
+    keys.sort()
+    rank, count = _dense_rank(keys, presorted=True)
+    np.testing.assert_array_equal(rank, np.unique(keys, return_inverse=True)[1])
+    assert count == np.unique(keys).size

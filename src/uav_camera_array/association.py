@@ -918,16 +918,19 @@ def _closest_approach(Ca, da, Cb, db) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return (cos * e - d) / denom, (e - cos * d) / denom, cos
 
 
-def _dense_rank(keys: np.ndarray) -> tuple[np.ndarray, int]:
-    """``np.unique(keys, return_inverse=True)``'s inverse and the count of distinct keys."""
-    order = np.argsort(keys, kind="stable")
-    sk = keys[order]
+def _dense_rank(keys: np.ndarray, presorted: bool = False) -> tuple[np.ndarray, int]:
+    """``np.unique(keys, return_inverse=True)``'s inverse and the count of distinct keys
+    (``presorted``: the keys are nondecreasing already)."""
+    order = None if presorted else np.argsort(keys, kind="stable")
+    sk = keys if order is None else keys[order]
     step = np.empty(sk.size, np.int64)
     step[:1] = 0
     np.not_equal(sk[1:], sk[:-1], out=step[1:])
-    rank = np.empty(sk.size, np.int64)
-    rank[order] = np.cumsum(step)
-    return rank, int(step.sum()) + 1
+    rank = np.cumsum(step)
+    count = int(rank[-1]) + 1
+    if order is not None:
+        rank[order] = rank.copy()
+    return rank, count
 
 
 def _hungarian_by_pair(
@@ -936,12 +939,12 @@ def _hungarian_by_pair(
     """Which gated candidates the per-pair Hungarian solutions keep (a boolean mask).
 
     ``rkey`` / ``ckey``: each candidate's row and column as ``pair * N + index``,
-    in ``[0, size)``. Candidates that share their row and column with no other
-    candidate of their pair (the usual case) are kept as they are. The contested
-    ones of all pairs go into one block-diagonal matrix -- rows are row keys,
-    columns column keys, so blocks share nothing and one ``linear_sum_assignment``
-    solves every pair's eq. 6 at once: most gated matches first, then the
-    smallest total error.
+    in ``[0, size)``, ``rkey`` nondecreasing (candidates in row-major order).
+    Candidates that share their row and column with no other candidate of their
+    pair (the usual case) are kept as they are. The contested ones of all pairs go
+    into one block-diagonal matrix -- rows are row keys, columns column keys, so
+    blocks share nothing and one ``linear_sum_assignment`` solves every pair's eq.
+    6 at once: most gated matches first, then the smallest total error.
     """
     keep = np.ones(rkey.size, bool)
     sel = np.flatnonzero(
@@ -951,7 +954,7 @@ def _hungarian_by_pair(
     if sel.size == 0:
         return keep
     # Uncontested candidates are 1x1 problems of their own: only the contested go in.
-    ri, nr = _dense_rank(rkey[sel])
+    ri, nr = _dense_rank(rkey[sel], presorted=True)
     ci, nc = _dense_rank(ckey[sel])
     big = gate * 1e3 + 1.0
     m = np.full((nr, nc), big)

@@ -516,3 +516,26 @@ def test_dense_ranks_are_np_unique_inverses():
     rank, count = _dense_rank(keys, presorted=True)
     np.testing.assert_array_equal(rank, np.unique(keys, return_inverse=True)[1])
     assert count == np.unique(keys).size
+
+
+def test_grown_groups_carry_their_least_squares_point_and_rms_error(cluttered):
+    """Whether the second look changes the views (a new solve) or not (the first
+    solve and the search's dot products reused), the point is the least-squares
+    intersection of the views and the rms their reprojection error."""
+    cams, sim = cluttered
+    assoc = Associator(cams, AssociationParams())
+    rng = np.random.default_rng(7)
+    for fs, _ in _triggered_sets(sim)[:12]:
+        v = assoc._rays(fs)
+        seeds, X = assoc._pair_seeds(v)
+        preds = X[rng.choice(len(X), 3)] + rng.normal(0, 0.2, (3, 3))
+        views, P, rms, k = assoc._grow(v, np.concatenate([X, preds]), seeds, preds)
+        ref, good, _, kk = assoc._solve(v, views)
+        np.testing.assert_array_equal(k, kk)
+        np.testing.assert_allclose(P[good], ref[good], rtol=1e-12, atol=1e-9)
+        for row, x, e in zip(views, P, rms):
+            s = np.flatnonzero(row >= 0)
+            off = x - v.centers[s]
+            cos = np.einsum("nk,nk->n", off, v.rays[s, row[s]]) / np.linalg.norm(off, axis=1)
+            err = v.focal[s] * np.sqrt(1.0 - cos**2)
+            assert e == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-6, abs=1e-9)

@@ -443,10 +443,23 @@ def _normal_equations(
         u = _segment_sum(local, cols.T, n)
     else:
         u = np.bincount(bins, cols.reshape(-1), minlength=cols.size // L * n).reshape(-1, n).T
-    # C order, as the per-entry stores made it: einsum's sums depend on the layout.
-    H = np.ascontiguousarray(u[:, _SYM]).reshape(n, 3, 3)
+    H = _symmetric(u, n)
     g = u[:, 6:9] if r is not None else None
     return H, g
+
+
+def _symmetric(u: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3, 3) symmetric matrices, C order, from the six upper entries in the first
+    columns of ``u`` (n, k), in :data:`_UPPER` order."""
+    if n <= _SMALL_BATCH:
+        # One gather (C order, as the stores below make it: einsum's sums depend on it).
+        return np.ascontiguousarray(u[:, _SYM]).reshape(n, 3, 3)
+    # Many matrices: per-entry stores are faster than the gather and copy.
+    H = np.empty((n, 3, 3))
+    for m, (i, j) in enumerate(_UPPER):
+        H[:, i, j] = u[:, m]
+        H[:, j, i] = u[:, m]
+    return H
 
 
 def _bins(index: np.ndarray, n: int, k: int) -> np.ndarray:
@@ -727,8 +740,7 @@ class _Problem:
         np.subtract(c, d * dc, out=cols[6:9])  # rows of Pp C
         cols[9] = c[0] * cols[6] + c[1] * cols[7] + c[2] * cols[8]  # C^T Pp C
         sums = _segment_sum(local, cols.T, K)
-        # C order, as _normal_equations makes H.
-        M11 = np.ascontiguousarray(sums[:, _SYM]).reshape(K, 3, 3)
+        M11 = _symmetric(sums, K)
         b = sums[:, 6:9]  # -m12, with m12 the upper right column of A^T A
         m22 = sums[:, 9]
         # Eq. 10, min ||A X|| with ||X|| = 1, is the eigenvector of the smallest

@@ -705,8 +705,9 @@ class SpotDetector:
             return Detections.empty()
         xy = nz.reshape(-1, 2)
         x, y = xy[:, 0], xy[:, 1]
-        # Flat gather: cheaper than 2-D fancy indexing.
-        val = img.reshape(-1).take(y.astype(np.intp) * img.shape[1] + x)
+        # Flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in
+        # one product of the (N, 2) list).
+        val = img.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
         if x.size == 0:
             return Detections.empty()
         if x.size > 0.25 * img.size and not self._flood_warned:
@@ -722,7 +723,7 @@ class SpotDetector:
         best = np.zeros(area.size, np.int64)
         np.maximum.at(best, label, (val.astype(np.int64) << 22) | np.arange(x.size))
         first = best & ((1 << 22) - 1)
-        px, py = x[first].astype(np.int64), y[first].astype(np.int64)
+        peak_xy = xy[first].T.astype(np.int64)  # (2, clusters): each one's brightest pixel
         ok = (area >= p.min_area) & (area <= p.max_area)
         cand_level = None
         if p.threshold <= 0:
@@ -731,7 +732,7 @@ class SpotDetector:
             # Only on clusters within the area limits (most are single noise pixels).
             # The peaks' levels are kept for the refinement (the same numbers).
             cand = np.flatnonzero(ok)
-            cand_level = bg.at_points(np.stack([px[cand], py[cand]]), img.shape)
+            cand_level = bg.at_points(peak_xy[:, cand], img.shape)
             ok[cand] = (best[cand] >> 22) - cand_level >= (p.peak_sigma - 1.0) * bg.sigma
         if p.max_elongation < np.inf and ok.any():
             # Only the pixels of clusters still in the running (a few dozen of
@@ -748,7 +749,7 @@ class SpotDetector:
             ]
         # idx is a subset of cand (both ascending): its levels are looked up, not recomputed.
         level = None if cand_level is None else cand_level[np.searchsorted(cand, idx)]
-        return self._refine(img, px[idx], py[idx], area[idx].astype(np.float64), bg, level)
+        return self._refine(img, peak_xy[:, idx], area[idx].astype(np.float64), bg, level)
 
     # ------------------------------------------------------------------ ROI
 
@@ -840,14 +841,12 @@ class SpotDetector:
     def _refine(
         self,
         img: np.ndarray,
-        px: np.ndarray,
-        py: np.ndarray,
+        pos: np.ndarray,
         area: np.ndarray,
         bg: Background,
         level: np.ndarray | None = None,
     ) -> Detections:
-        """Refine candidates with peaks at (px, py); ``level``: the background there, if known."""
-        pos = np.stack([px, py])
+        """Refine candidates with peaks ``pos`` (2, K) int64; ``level``: the background there, if known."""
         win, shift = _windows(img, pos, self.params.window)
         if level is None:
             # Peaks are pixels of the frame: the per-stream level tables apply.

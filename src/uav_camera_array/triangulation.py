@@ -756,7 +756,7 @@ class _Problem:
         lam = np.maximum(quad, 0.0) / (1.0 + _rowdot(x, x))
         x = _solve_spd(M11 - lam[:, None, None] * _EYE3, b)
         # A point at infinity (parallel rays) has no finite x.
-        far = ~(np.linalg.norm(x, axis=1) < 1e12)
+        far = ~(np.sqrt(np.add.reduce(x * x, axis=1)) < 1e12)  # np.linalg.norm's sum
         if far.any():
             x[far] = np.nan
         return self.c_bar + self.c_scale * x
@@ -1134,10 +1134,13 @@ class _Problem:
         ok = status == OK
         every = ok.all()
         inv = _inverse_3x3(H if every else H[ok])
-        good = np.all(np.isfinite(inv), axis=(1, 2)) & np.all(np.einsum("kii->ki", inv) > 0, axis=1)
-        if every and good.all():
+        diag = np.einsum("kii->ki", inv)
+        # All usable (the usual case) is one whole-array test; per point otherwise.
+        usable = every and np.isfinite(inv).all() and (diag > 0).all()
+        if usable:
             cov = self.sigma_px**2 * inv
         else:
+            good = np.all(np.isfinite(inv), axis=(1, 2)) & np.all(diag > 0, axis=1)
             ok = np.flatnonzero(ok)
             cov = np.full((P, 3, 3), np.nan)
             cov[ok[good]] = self.sigma_px**2 * inv[good]
@@ -1147,7 +1150,7 @@ class _Problem:
             rms = np.sqrt(self.cost / np.maximum(n_views, 1))
         # The masking is only needed where some point failed (X and rms are this
         # call's own arrays: returned as they are otherwise).
-        if not (every and good.all()):
+        if not usable:
             residuals[~ok[self.point]] = np.nan
             X = np.where(ok[:, None], X, np.nan)
             rms = np.where(ok, rms, np.nan)

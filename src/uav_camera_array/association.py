@@ -477,16 +477,7 @@ class Associator:
         ok = (n_views >= need) & (rms <= p.reprojection_gate_px)
         if p.max_range > 0:
             ok &= self._in_range(view, X)
-        keep = np.flatnonzero(ok)
-        if keep.size == 0:
-            return Observations.empty(frameset.stamp)
-        # Seeds that grew into the same set of views are one candidate.
-        keep = keep[_unique_rows(views[keep], index=True)]
-        views, n_views, rms, predicted, need = (
-            a[keep] for a in (views, n_views, rms, predicted, need)
-        )
-        self.stats.candidates = int(views.shape[0])
-        group, place, pred = self._select(view, views, n_views, rms, predicted, need)
+        group, place, pred = self._select(view, views, n_views, rms, predicted, need, ok)
         self.stats.groups = len(pred)
         self.stats.predicted = int(sum(pred))
         return self._observations(frameset.stamp, view, group, place)
@@ -807,23 +798,30 @@ class Associator:
             ok &= d.min(axis=1) <= p.max_range
         return ok
 
-    def _select(self, v: _Views, views, n_views, rms, predicted, need):
+    def _select(self, v: _Views, views, n_views, rms, predicted, need, ok):
         """Greedy choice: most views, then predicted, then smallest error; a detection serves one group.
 
-        A group that shares detections with a better one keeps its other views if
-        it still has enough of them (two UAVs merged into one blob in one camera).
-        Returns, per chosen sighting, its group and its place ``slot * N + det`` in
-        the padded (n, N) layout (groups in choice order, slots ascending within a
-        group), and each group's predicted flag. A plain Python loop (and sort)
-        over a few candidates of at most 16 views: cheaper than NumPy calls on rows
-        that short.
+        Candidates are the rows where ``ok``; seeds that grew into the same set of
+        views are one candidate (its first row). A group that shares detections
+        with a better one keeps its other views if it still has enough of them (two
+        UAVs merged into one blob in one camera). Returns, per chosen sighting, its
+        group and its place ``slot * N + det`` in the padded (n, N) layout (groups in
+        choice order, slots ascending within a group), and each group's predicted
+        flag; counts the candidates in ``stats``. A plain Python loop (and sort) over
+        a few candidates of at most 16 views: cheaper than NumPy calls on rows that
+        short.
         """
         N = v.rays.shape[1]
         rows = (views + np.arange(views.shape[1]) * N).tolist()  # flat places, < 0 missing
         found = views.tolist()
+        first: dict[tuple[int, ...], int] = {}
+        for r, good in enumerate(ok.tolist()):
+            if good:
+                first.setdefault(tuple(found[r]), r)
+        self.stats.candidates = len(first)
         nv, er, pr, nd = n_views.tolist(), rms.tolist(), predicted.tolist(), need.tolist()
         # The stable sort of np.lexsort((rms, ~predicted, -n_views)).
-        order = sorted(range(len(rows)), key=lambda r: (-nv[r], not pr[r], er[r]))
+        order = sorted(first.values(), key=lambda r: (-nv[r], not pr[r], er[r]))
         used: set[int] = set()
         out_g: list[int] = []
         out_k: list[int] = []

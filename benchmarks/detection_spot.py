@@ -129,13 +129,18 @@ def speed_figures(label: str, frames: list[np.ndarray], preds: dict, repeat: int
     print(f"  cv2.threshold pass           {t_thr * 1e3:8.3f} ms")
     print(f"  threshold + CC-with-stats    {t_base * 1e3:8.3f} ms")
     print(
-        f"  spot detector, full frame    {t_full * 1e3:8.3f} ms  = {t_full / t_thr:5.2f}x threshold (target <= 5)"
-        f", {t_base / t_full:5.1f}x faster than CC baseline (target >= 10)"
+        f"  spot detector, full frame    {t_full * 1e3:8.3f} ms  = {t_full / t_thr:5.2f}x threshold"
+        f" (target <= 5: {verdict(t_full / t_thr <= 5)})"
+        f", {t_base / t_full:5.1f}x faster than CC baseline (target >= 10: {verdict(t_base / t_full >= 10)})"
     )
     print(
         f"  spot detector, ROI mode      {t_roi * 1e3:8.3f} ms  = {ratio_roi:5.1f}x faster than full frame"
-        f" ({t_roi_full * 1e3:.3f} ms in the same sequence; target >= 10)"
+        f" ({t_roi_full * 1e3:.3f} ms in the same sequence; target >= 10: {verdict(ratio_roi >= 10)})"
     )
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "MISSED"
 
 
 def accuracy(rng: np.random.Generator, n_frames: int) -> None:

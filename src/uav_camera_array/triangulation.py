@@ -427,18 +427,20 @@ def _normal_equations(
     L = J.shape[0]
     cols = np.empty((6 if r is None else 9, L))
     if L <= _PER_CAMERA_ROWS:
-        # Few sightings: the six products in one call on gathered rows.
-        np.multiply(a[_UI], a[_UJ], out=cols[:6])
-        cols[:6] += b[_UI] * b[_UJ]
+        # Few sightings: both pixel rows' six products in one call on gathered rows,
+        # then their sum (the same a a + b b as below).
+        np.add.reduce(Jt[:, _UI] * Jt[:, _UJ], axis=0, out=cols[:6])
+        if r is not None:
+            np.add.reduce(Jt * r.T[:, None, :], axis=0, out=cols[6:])
     else:
-        # Many: row by row, without the gathers' copies (the same products).
+        # Many: row by row, without the gathers' copies.
         for m, (i, j) in enumerate(_UPPER):
             np.multiply(a[i], a[j], out=cols[m])
             cols[m] += b[i] * b[j]
-    if r is not None:
-        rt = np.ascontiguousarray(r.T)
-        np.multiply(a, rt[0], out=cols[6:])
-        cols[6:] += b * rt[1]
+        if r is not None:
+            rt = np.ascontiguousarray(r.T)
+            np.multiply(a, rt[0], out=cols[6:])
+            cols[6:] += b * rt[1]
     if bins is None:
         u = _segment_sum(local, cols.T, n)
     else:

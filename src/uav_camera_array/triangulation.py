@@ -406,7 +406,7 @@ _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 # whole blocks of rows in one call each instead of one call per entry.
 _UI = np.array([i for i, _ in _UPPER])
 _UJ = np.array([j for _, j in _UPPER])
-_UDIAG = np.array([m for m, (i, j) in enumerate(_UPPER) if i == j])
+_UEYE = np.array([[1.0 if i == j else 0.0] for i, j in _UPPER])  # the identity's six, a column
 _SYM = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 
@@ -736,11 +736,10 @@ class _Problem:
         # outer products sum to the projector I - d d^T, so the view's block of
         # A^T A is [I, -C]^T (I - d d^T) [I, -C] = [[Pp, -Pp C], [-C^T Pp, C^T Pp C]].
         cols = np.empty((10, obs.size))
-        np.multiply(d[_UI], -d[_UJ], out=cols[:6])
-        cols[_UDIAG] += 1.0
-        dc = d[0] * c[0] + d[1] * c[1] + d[2] * c[2]
+        np.subtract(_UEYE, d[_UI] * d[_UJ], out=cols[:6])  # the six entries of Pp
+        dc = np.add.reduce(d * c, axis=0)  # d . C, summed over the rows in order
         np.subtract(c, d * dc, out=cols[6:9])  # rows of Pp C
-        cols[9] = c[0] * cols[6] + c[1] * cols[7] + c[2] * cols[8]  # C^T Pp C
+        np.add.reduce(c * cols[6:9], axis=0, out=cols[9])  # C^T Pp C
         sums = _segment_sum(local, cols.T, K)
         M11 = _symmetric(sums, K)
         b = sums[:, 6:9]  # -m12, with m12 the upper right column of A^T A

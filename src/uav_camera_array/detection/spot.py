@@ -695,11 +695,17 @@ class SpotDetector:
             thr = np.floor(bg.threshold_map(img.shape, p.threshold_sigma))
             np.minimum(thr, top, out=thr)
             binary = cv2.compare(img, thr.astype(img.dtype), cv2.CMP_GT)
+            values = img
         else:
-            # The one full-resolution pass: strictly above an integer level.
+            # The one full-resolution pass: strictly above an integer level. The
+            # pixels above keep their values (the level is >= 0, so they are the
+            # nonzero ones): their values are then read from this just-listed
+            # buffer, not from the frame, most of which the pass has pushed out
+            # of the cache.
             _, binary = cv2.threshold(
-                img, int(np.floor(level)), top, cv2.THRESH_BINARY, dst=self._binary
+                img, int(np.floor(level)), top, cv2.THRESH_TOZERO, dst=self._binary
             )
+            values = binary
         nz = cv2.findNonZero(binary)
         if nz is None:
             return Detections.empty()
@@ -707,7 +713,7 @@ class SpotDetector:
         x, y = xy[:, 0], xy[:, 1]
         # Flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in
         # one product of the (N, 2) list).
-        val = img.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
+        val = values.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
         if x.size == 0:
             return Detections.empty()
         if x.size > 0.25 * img.size and not self._flood_warned:

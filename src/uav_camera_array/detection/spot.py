@@ -411,7 +411,8 @@ def _patches(image: np.ndarray, n: int) -> np.ndarray:
     other indices are windows that wrap around a row end, never asked for):
     indexing it with K flat indices gathers K windows in one call, without
     building a (K, n, n) index array (which costs more than the copy itself),
-    and one index array is cheaper to apply than a pair of them.
+    and one index array is cheaper to apply than a pair of them. ``image``
+    must be C-contiguous (as FrameSanitizer makes every frame).
     """
     h, w = image.shape
     sy, sx = image.strides

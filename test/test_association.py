@@ -503,21 +503,6 @@ def test_pair_seeds_are_the_per_pair_gated_hungarian_matches(cluttered):
             assert np.linalg.norm(off - (off @ v.rays[s, k]) * v.rays[s, k]) < 0.5
 
 
-def test_dense_ranks_are_np_unique_inverses():
-    from uav_camera_array.association import _dense_rank
-
-    rng = np.random.default_rng(6)
-    keys = rng.integers(0, 30, 40)
-    ref_u, ref_inv = np.unique(keys, return_inverse=True)
-    rank, count = _dense_rank(keys)
-    np.testing.assert_array_equal(rank, ref_inv)
-    assert count == ref_u.size
-    keys.sort()
-    rank, count = _dense_rank(keys, presorted=True)
-    np.testing.assert_array_equal(rank, np.unique(keys, return_inverse=True)[1])
-    assert count == np.unique(keys).size
-
-
 def test_grown_groups_carry_their_least_squares_point_and_rms_error(cluttered):
     """Whether the second look changes the views (a new solve) or not (the first
     solve and the search's dot products reused), the point is the least-squares

@@ -916,33 +916,18 @@ def _closest_approach(Ca, da, Cb, db) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return (cos * e - d) / denom, (e - cos * d) / denom, cos
 
 
-def _dense_rank(keys: np.ndarray, presorted: bool = False) -> tuple[np.ndarray, int]:
-    """``np.unique(keys, return_inverse=True)``'s inverse and the count of distinct keys
-    (``presorted``: the keys are nondecreasing already)."""
-    order = None if presorted else np.argsort(keys, kind="stable")
-    sk = keys if order is None else keys[order]
-    step = np.empty(sk.size, np.int64)
-    step[:1] = 0
-    np.not_equal(sk[1:], sk[:-1], out=step[1:])
-    rank = np.cumsum(step)
-    count = int(rank[-1]) + 1
-    if order is not None:
-        rank[order] = rank.copy()
-    return rank, count
-
-
 def _hungarian_by_pair(
     rkey: np.ndarray, ckey: np.ndarray, cost: np.ndarray, gate: float, size: int
 ) -> np.ndarray:
     """Which gated candidates the per-pair Hungarian solutions keep (a boolean mask).
 
     ``rkey`` / ``ckey``: each candidate's row and column as ``pair * N + index``,
-    in ``[0, size)``, ``rkey`` nondecreasing (candidates in row-major order).
-    Candidates that share their row and column with no other candidate of their
-    pair (the usual case) are kept as they are. The contested ones of all pairs go
-    into one block-diagonal matrix -- rows are row keys, columns column keys, so
-    blocks share nothing and one ``linear_sum_assignment`` solves every pair's eq.
-    6 at once: most gated matches first, then the smallest total error.
+    in ``[0, size)``. Candidates that share their row and column with no other
+    candidate of their pair (the usual case) are kept as they are. The contested
+    ones of all pairs go into one block-diagonal matrix -- rows are row keys,
+    columns column keys, so blocks share nothing and one ``linear_sum_assignment``
+    solves every pair's eq. 6 at once: most gated matches first, then the smallest
+    total error.
     """
     keep = np.ones(rkey.size, bool)
     sel = np.flatnonzero(
@@ -951,9 +936,14 @@ def _hungarian_by_pair(
     )
     if sel.size == 0:
         return keep
-    # Uncontested candidates are 1x1 problems of their own: only the contested go in.
-    ri, nr = _dense_rank(rkey[sel], presorted=True)
-    ci, nc = _dense_rank(ckey[sel])
+    # Uncontested candidates are 1x1 problems of their own: only the contested go in,
+    # a few dozen: their dense row and column ranks (np.unique's inverses) by dicts.
+    rows, cols = rkey[sel].tolist(), ckey[sel].tolist()
+    rank_r = {k: r for r, k in enumerate(sorted(set(rows)))}
+    rank_c = {k: c for c, k in enumerate(sorted(set(cols)))}
+    ri = np.array([rank_r[k] for k in rows], np.int64)
+    ci = np.array([rank_c[k] for k in cols], np.int64)
+    nr, nc = len(rank_r), len(rank_c)
     big = gate * 1e3 + 1.0
     m = np.full((nr, nc), big)
     m[ri, ci] = cost[sel]

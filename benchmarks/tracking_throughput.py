@@ -5,6 +5,15 @@ detections per camera and frame: 50 detections per camera, 400 per frame set.
 Target: at least 10x real time at 90 Hz on one core, i.e. at most
 1 / (90 * 10) s = 1.11 ms per frame set for the three stages together.
 
+The association runs as the associator node and the offline commands run it
+(``AssociatorStage`` with the tracker's predictions): once with the full search
+over every seeding camera pair on every frame set (``full_search_interval: 1``)
+and once with the shipped schedule (the full search every
+``full_search_interval`` frame sets while every confirmed track is found, the
+groups grown from the predictions between). Besides the mean, the 99th
+percentile of the per-frame-set time shows what a frame set with the full
+search costs.
+
 Each stage is timed over the same frame sets in CPU time of this process
 (``time.process_time``: on a shared machine, wall time also counts the other
 processes' turns), best of ``--repeat`` passes; BLAS is held to one thread. For scale, the
@@ -31,7 +40,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import linear_sum_assignment  # noqa: E402
 
-from uav_camera_array.association import AssociationParams, Associator, FrameSet
+from uav_camera_array.association import AssociationParams, AssociatorStage, FrameSet
 from uav_camera_array.calibration.io import Rig
 from uav_camera_array.epipolar import epipolar_error
 from uav_camera_array.sim.detection_level import (
@@ -64,14 +73,17 @@ def naive_pairs(cams, fs: FrameSet, gate: float) -> int:
     return n
 
 
-def one_pass(cams, sets, method: str):
+def one_pass(cams, sets, method: str, interval: int):
     rig = Rig(cams)
     stage = TrackerStage(rig, {"triangulation": {"method": method, "sigma_px": 0.5}})
-    assoc = Associator(cams, AssociationParams())
+    assoc = AssociatorStage(
+        rig, AssociationParams(full_search_interval=interval), predictor=stage.predict
+    )
     t_assoc = t_tri = t_track = 0.0
+    per_set = []
     for fs in sets:
         t0 = CLOCK()
-        obs = assoc.associate(fs, stage.predict(fs.stamp))
+        obs = assoc.process(fs)
         t1 = CLOCK()
         tri = stage.triangulate(obs)
         t2 = CLOCK()
@@ -84,9 +96,11 @@ def one_pass(cams, sets, method: str):
         t_assoc += t1 - t0
         t_tri += t2 - t1
         t_track += t3 - t2
+        per_set.append(t3 - t0)
     n = len(sets)
     confirmed = len(stage.tracker.track_set().tracks)
-    return t_assoc / n, t_tri / n, t_track / n, confirmed
+    p99 = float(np.percentile(per_set, 99))
+    return t_assoc / n, t_tri / n, t_track / n, confirmed, assoc.full_searches / n, p99
 
 
 def main() -> None:
@@ -123,17 +137,26 @@ def main() -> None:
         base.append((CLOCK() - t0) / len(sets))
     b = min(base)
     print(f"baseline (naive per-pair eq. 5 + Hungarian only): {b * 1e3:.3f} ms per set")
-    for method in ("lm", "rays"):
-        runs = [one_pass(cams, sets, method) for _ in range(args.repeat)]
-        best = min(runs, key=lambda r: r[0] + r[1] + r[2])
-        ta, tt, tk, confirmed = best
-        total = ta + tt + tk
+    shipped = AssociationParams().full_search_interval
+    for interval in dict.fromkeys((1, shipped)):
         print(
-            f"triangulation={method}: association {ta * 1e3:.3f} ms + triangulation {tt * 1e3:.3f} ms + "
-            f"tracking {tk * 1e3:.3f} ms = {total * 1e3:.3f} ms per set; "
-            f"{1.0 / (RATE * total):.2f}x real time at {RATE:g} Hz (target 10x: {'met' if total <= BUDGET else 'NOT met'}, "
-            f"{total / BUDGET:.2f}x the budget); association {ta / b:.2f}x the baseline; {confirmed} confirmed tracks"
+            f"full search every {interval} frame set(s)"
+            + (" (the shipped schedule)" if interval == shipped else "")
+            + ":"
         )
+        for method in ("lm", "rays"):
+            runs = [one_pass(cams, sets, method, interval) for _ in range(args.repeat)]
+            best = min(runs, key=lambda r: r[0] + r[1] + r[2])
+            ta, tt, tk, confirmed, searched, p99 = best
+            total = ta + tt + tk
+            print(
+                f"  triangulation={method}: association {ta * 1e3:.3f} ms + triangulation {tt * 1e3:.3f} ms + "
+                f"tracking {tk * 1e3:.3f} ms = {total * 1e3:.3f} ms per set; "
+                f"{1.0 / (RATE * total):.2f}x real time at {RATE:g} Hz (target 10x: {'met' if total <= BUDGET else 'NOT met'}, "
+                f"{total / BUDGET:.2f}x the budget); association {ta / b:.2f}x the baseline; "
+                f"{confirmed} confirmed tracks; {100 * searched:.0f} % of sets fully searched; "
+                f"p99 {p99 * 1e3:.3f} ms per set"
+            )
 
 
 if __name__ == "__main__":

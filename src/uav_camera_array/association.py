@@ -141,6 +141,14 @@ class AssociationParams:
         "per camera and frame, the largest detections (by area) kept; the rest is clutter",
         min=1,
     )
+    full_search_interval: int = param(
+        5,
+        "while every confirmed track is found, search the whole frame set (every camera pair) "
+        "only every this many frame sets and grow the groups from the predictions between "
+        "(1: every frame set); the search also runs at once when a prediction finds no group, "
+        "while the last search found a group no track predicted, and whenever no track is predicted",
+        min=1,
+    )
 
 
 # --------------------------------------------------------------------------- frame sets
@@ -445,10 +453,15 @@ class Associator:
 
     # ------------------------------------------------------------------ public
 
-    def associate(self, frameset: FrameSet, predictions: np.ndarray | None = None) -> Observations:
+    def associate(
+        self, frameset: FrameSet, predictions: np.ndarray | None = None, search: bool = True
+    ) -> Observations:
         """Groups of detections, one per UAV candidate, as :class:`Observations`.
 
         ``predictions`` (K, 3): where tracked UAVs are expected at this stamp.
+        ``search``: seed groups from every seeding camera pair's epipolar matches
+        (the full search); without it only the predictions seed groups, which finds
+        the tracked UAVs at a fraction of the cost and nothing new.
         Raises AssociationError for a camera name the associator was not built with.
         """
         p = self.params
@@ -456,7 +469,7 @@ class Associator:
         self.stats = AssociationStats(cameras=view.n, detections=int(view.count.sum()))
         if view.n < 2:
             return Observations.empty(frameset.stamp)
-        seeds, seed_points = self._pair_seeds(view)
+        seeds, seed_points = self._pair_seeds(view) if search else _NO_SEEDS
         preds = (
             np.zeros((0, 3))
             if predictions is None
@@ -957,8 +970,21 @@ def _hungarian_by_pair(
 # --------------------------------------------------------------------------- stage
 
 
+_NO_SEEDS = (np.zeros((0, 4), np.int64), np.zeros((0, 3)))
+
+
 class AssociatorStage:
     """The association stage as the associator node runs it: frames in, observations out.
+
+    While the tracker's predictions find their UAVs, most frame sets are
+    associated from the predictions alone (:meth:`Associator.associate` with
+    ``search=False``) and the full search over every seeding camera pair runs
+    every ``full_search_interval`` frame sets to find UAVs no track follows yet,
+    as the spot detector searches ROI windows between full frames. The full
+    search runs at once when a prediction finds no group (so a manoeuvre that
+    leaves the prediction's gate costs no sighting), on every frame set while
+    the last search found a group no track predicted (a new UAV gets the hits
+    that confirm its track), and whenever there is no prediction.
 
     ``predictor``: optional callable ``stamp -> (K, 3)`` positions (the offline
     tools pass the tracker's :meth:`~.tracking.Tracker.predict` directly); otherwise
@@ -988,6 +1014,9 @@ class AssociatorStage:
         self.builder = FrameSetBuilder(self.names, self.params.framesets)
         self.associator = Associator(cameras, self.params)
         self.predictor = predictor
+        self.full_searches = 0
+        self._since_search = 0
+        self._search_next = True
         self._pred_stamp: float | None = None
         self._pred_pos = np.zeros((0, 3))
         self._pred_vel: np.ndarray | None = None
@@ -1033,8 +1062,29 @@ class AssociatorStage:
         return [self.process(fs) for fs in self.builder.flush()]
 
     def process(self, frameset: FrameSet) -> Observations:
-        """Associate one complete frame set (with the current predictions)."""
-        obs = self.associator.associate(frameset, self.predictions(frameset.stamp))
+        """Associate one complete frame set (with the current predictions; see the class docstring)."""
+        preds = self.predictions(frameset.stamp)
+        n_pred = 0 if preds is None else int(np.isfinite(preds).all(axis=1).sum())
+        assoc = self.associator
+        search = (
+            n_pred == 0
+            or self._search_next
+            or self._since_search + 1 >= self.params.full_search_interval
+        )
+        if not search:
+            obs = assoc.associate(frameset, preds, search=False)
+            # A prediction without its group: the UAV left the prediction's gate (or
+            # the track is a false one); the full search decides.
+            search = assoc.stats.predicted < n_pred
+        if search:
+            obs = assoc.associate(frameset, preds)
+            self.full_searches += 1
+            self._since_search = 0
+            self._search_next = (
+                assoc.stats.groups > assoc.stats.predicted or assoc.stats.predicted < n_pred
+            )
+        else:
+            self._since_search += 1
         self.framesets += 1
         self.groups += obs.n_groups
         return obs

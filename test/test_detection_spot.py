@@ -394,3 +394,22 @@ def test_elongation_of_a_subset_of_clusters_equals_that_of_all():
     some = _elongation(x[sel], y[sel], label[sel], area)
     assert np.array_equal(some[keep], every[keep])
     assert np.all(some[~keep] == 1.0)
+
+
+def test_results_do_not_depend_on_the_opencv_thread_count():
+    # With more than one OpenCV thread the full-frame search first wakes the
+    # thread pool; the detections are the same as with one thread.
+    cv2 = pytest.importorskip("cv2")
+    frames, _ = _spot_frames(19, 2, 12, (600, 700), 1.5, 25.0, 20.0, 2.0, np.uint8)
+    before = cv2.getNumThreads()
+    try:
+        found = {}
+        for threads in (1, 2):
+            cv2.setNumThreads(threads)
+            det = SpotDetector()
+            found[threads] = [det.detect(f) for f in frames]
+    finally:
+        cv2.setNumThreads(before)
+    for a, b in zip(found[1], found[2]):
+        assert len(a) == 12
+        assert np.array_equal(a.uv, b.uv) and np.array_equal(a.intensity, b.intensity)

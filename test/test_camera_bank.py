@@ -67,3 +67,34 @@ def test_bank_of_is_built_once_per_camera_list() -> None:
 def test_empty_bank_is_an_error() -> None:
     with pytest.raises(CameraError, match="empty camera list"):
         CameraBank([])
+
+
+def test_pinhole_projector_equals_the_bank() -> None:
+    # Undistorted pinhole cameras (one skewed): the homogeneous fast path.
+    cams = [c for c in _rig() if not (c.intrinsics.is_fisheye or np.any(c.intrinsics.radial8))]
+    bank = CameraBank(cams)
+    assert bank.linear
+    rng = np.random.default_rng(4)
+    cam = rng.integers(0, len(cams), 200)
+    X = rng.normal(size=(200, 3)) * 10.0 + [0.0, 0.0, 20.0]
+    X[:5] = cams[0].center  # undefined at a centre and behind: NaN as the bank gives
+    uv_b, J_b = bank.project_jacobian(cam, X)
+    proj = bank.pinhole_projector(cam)
+    uv, J = proj.project_jacobian(X)
+    np.testing.assert_array_equal(np.isnan(uv), np.isnan(uv_b))
+    np.testing.assert_array_equal(np.isnan(J), np.isnan(J_b))
+    np.testing.assert_allclose(uv, uv_b, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(J, J_b, rtol=1e-9, atol=1e-9)
+    # The joint array: Jacobian rows and residuals against the observed pixels.
+    observed = rng.uniform(0.0, 1000.0, (2, 200))
+    out = proj.residuals_jacobian(X, observed)
+    assert out.shape == (2, 4, 200) and out.flags.c_contiguous
+    np.testing.assert_array_equal(out[:, 3], uv.T - observed)
+    np.testing.assert_array_equal(out[:, :3], J.transpose(1, 2, 0))
+
+
+def test_pinhole_projector_needs_a_linear_bank() -> None:
+    bank = CameraBank(_rig())
+    assert not bank.linear
+    with pytest.raises(CameraError, match="distorted or fisheye"):
+        bank.pinhole_projector(np.array([0]))

@@ -423,3 +423,32 @@ def test_small_batch_solves_agree_with_the_large_batch_closed_forms(monkeypatch)
     inv = T._inverse_3x3(H)
     np.testing.assert_array_equal(inv[0], np.eye(3))
     assert np.isnan(inv[1]).all()
+
+
+def test_pinhole_fast_path_agrees_with_the_general_camera_model(monkeypatch) -> None:
+    # A distortion-free rig goes through camera.PinholeProjector; the same problem
+    # through the general model (the bank told it is not linear) must agree to
+    # rounding: statuses, inliers and view counts exactly, numbers to ~1e-12.
+    from uav_camera_array.camera import CameraBank
+
+    cams = runway_cameras(5, [200, 0, 20], zero_distortion=True)
+    bank = CameraBank.of(cams)
+    assert bank.linear
+    rng = np.random.default_rng(11)
+    truth = rng.uniform([150, -20, 10], [250, 20, 40], (6, 3))
+    point = np.repeat(np.arange(6), 5)
+    camera = np.tile(np.arange(5), 6)
+    uv = np.concatenate([c.project(truth) for c in cams], axis=0)
+    uv = uv.reshape(5, 6, 2).transpose(1, 0, 2).reshape(-1, 2) + rng.normal(0, 0.5, (30, 2))
+    uv[7] += [40.0, -25.0]  # a false view: the robust rounds run too
+    fast = triangulate(cams, point, camera, uv, sigma_px=0.5)
+    monkeypatch.setattr(bank, "linear", False)
+    general = triangulate(cams, point, camera, uv, sigma_px=0.5)
+    np.testing.assert_array_equal(fast.status, general.status)
+    np.testing.assert_array_equal(fast.inlier, general.inlier)
+    np.testing.assert_array_equal(fast.n_views, general.n_views)
+    assert not fast.inlier[7] and (fast.status == OK).all()
+    np.testing.assert_allclose(fast.points, general.points, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(fast.covariance, general.covariance, rtol=1e-7, atol=1e-15)
+    np.testing.assert_allclose(fast.rms, general.rms, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(fast.residuals, general.residuals, rtol=0, atol=1e-8)

@@ -758,6 +758,14 @@ class CameraBank:
         self.distorted = bool(np.any(self.radial8[:, ~self.fisheye]))
         self.rational = bool(np.any(self.radial8[5:][:, ~self.fisheye]))
         self.any_skew = bool(np.any(self.skew))
+        # Distortion-free pinhole rigs project linearly in homogeneous coordinates:
+        # uv = (h0, h1) / h2 with h = K R^T (X - C), so one 3x3 product per camera,
+        # K R^T, holds all of a sighting's model (see :meth:`pinhole_projector`).
+        self.linear = not (self.any_fisheye or self.distorted)
+        K = np.zeros((len(self.cameras), 3, 3))
+        K[:, 0, 0], K[:, 0, 1], K[:, 0, 2] = self.fx, self.skew, self.cx
+        K[:, 1, 1], K[:, 1, 2], K[:, 2, 2] = self.fy, self.cy, 1.0
+        self.KRt = K @ self.R.transpose(0, 2, 1)
 
     _cache: dict[tuple[int, ...], CameraBank] = {}
 
@@ -770,13 +778,19 @@ class CameraBank:
         """
         key = tuple(id(c) for c in cameras)
         bank = cls._cache.get(key)
-        # The bank holds its cameras, so their ids cannot be reused while it is cached.
-        if bank is None or any(a is not b for a, b in zip(bank.cameras, cameras)):
+        # The bank holds its cameras, so their ids cannot be reused while it is cached:
+        # the same ids are the same camera objects.
+        if bank is None:
             bank = cls(cameras)
             if len(cls._cache) >= 16:
                 cls._cache.pop(next(iter(cls._cache)))
             cls._cache[key] = bank
         return bank
+
+    def pinhole_projector(self, cam: np.ndarray) -> PinholeProjector:
+        """A :class:`PinholeProjector` of sightings ``cam`` (needs ``linear``: no distortion,
+        no fisheye; raises CameraError otherwise)."""
+        return PinholeProjector(self, cam)
 
     def _pinhole_rows(self, cam: np.ndarray) -> np.ndarray:
         return np.flatnonzero(~self.fisheye[cam]) if self.any_fisheye else slice(None)
@@ -792,8 +806,9 @@ class CameraBank:
         out = np.empty((cam.shape[0], 3))
         rows = self._pinhole_rows(cam)
         c = cam[rows]
-        yd = (uv[rows, 1] - self.cy[c]) / self.fy[c]
-        xd = (uv[rows, 0] - self.cx[c] - self.skew[c] * yd) / self.fx[c]
+        # (take: the same gathers as indexing, without its per-call overhead)
+        yd = (uv[rows, 1] - self.cy.take(c)) / self.fy.take(c)
+        xd = (uv[rows, 0] - self.cx.take(c) - self.skew.take(c) * yd) / self.fx.take(c)
         if self.distorted:
             x, y = _undistort_pinhole_rows(self.radial8[:, c], xd, yd, self.rational)
         else:
@@ -814,7 +829,7 @@ class CameraBank:
         (:meth:`bearings` rotated by each camera's ``R``; NaN where they are)."""
         cam = np.asarray(cam, np.int64)
         b = self.bearings(cam, uv)
-        R = self.R[cam]
+        R = self.R.take(cam, axis=0)
         return b[:, 0, None] * R[:, :, 0] + b[:, 1, None] * R[:, :, 1] + b[:, 2, None] * R[:, :, 2]
 
     def project_jacobian(
@@ -894,6 +909,65 @@ class CameraBank:
                 uv[sel] = uv_k
                 J[sel] = (J_k.reshape(-1, 3) @ self.R[k].T).reshape(-1, 2, 3)
         return uv, J
+
+
+class PinholeProjector:
+    """:meth:`CameraBank.project_jacobian` for a fixed list of sightings of a linear bank.
+
+    Built once for sightings ``cam`` of distortion-free pinhole cameras (a bank
+    with ``linear``) and then called at many points, as an iterative solver
+    does: the per-sighting constants (``K R^T`` and the centre) are gathered
+    once, in component-major layouts whose rows are contiguous, and a call is a
+    handful of NumPy operations instead of the general model's few dozen. The
+    results equal :meth:`CameraBank.project_jacobian`'s to rounding (the
+    homogeneous form sums the same terms in another order).
+    """
+
+    def __init__(self, bank: CameraBank, cam: np.ndarray) -> None:
+        """Raises CameraError if ``bank`` has distorted or fisheye cameras."""
+        if not bank.linear:
+            raise CameraError("pinhole projector: the bank has distorted or fisheye cameras")
+        cam = np.asarray(cam, np.int64)
+        self.size = int(cam.shape[0])
+        self._A = np.ascontiguousarray(bank.KRt.take(cam, axis=0).transpose(1, 2, 0))  # (3, 3, L)
+        self._C = np.ascontiguousarray(bank.C.take(cam, axis=0).T)  # (3, L)
+
+    def project_jacobian(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (L, 2) of the sightings at world points (L, 3) and ``d uv / d X`` (L, 2, 3).
+
+        NaN where a point is not in front of its camera. Both are transposed views
+        of one component-major array (see :meth:`residuals_jacobian`).
+        """
+        out = self.residuals_jacobian(points_world)
+        return out[:, 3].T, out[:, :3].transpose(2, 0, 1)
+
+    def residuals_jacobian(
+        self, points_world: np.ndarray, observed: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Jacobian and pixel residuals of the sightings at world points (L, 3), in one array.
+
+        Returns (2, 4, L), contiguous: ``[a, :3, l]`` is ``d uv_a / d X`` of sighting
+        ``l`` and ``[a, 3, l]`` its pixel ``uv_a`` minus ``observed[a, l]`` ((2, L); the
+        pixel itself when None); NaN where a point is not in front of its camera.
+        Component-major rows are what products over sightings are fastest on, and
+        one array lets a solver keep or replace a sighting's values in one call.
+        """
+        A = self._A
+        h = np.einsum("ijl,jl->il", A, points_world.T - self._C)
+        out = np.empty((2, 4, self.size))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            iz = 1.0 / h[2]
+            uv = h[:2] * iz
+            # d (h_a / h2) / dX = (A_a - (h_a / h2) A_2) / h2.
+            np.multiply(A[:2] - uv[:, None, :] * A[2], iz, out=out[:, :3])
+        if observed is None:
+            out[:, 3] = uv
+        else:
+            np.subtract(uv, observed, out=out[:, 3])
+        front = h[2] > 0
+        if not front.all():
+            out[:, :, ~front] = np.nan
+        return out
 
 
 def _undistort_pinhole_rows(

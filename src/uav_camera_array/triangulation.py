@@ -38,7 +38,7 @@ covariance describes it (benchmarks/triangulation_accuracy.py measures both).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -450,6 +450,28 @@ def _normal_equations(
     return H, g
 
 
+# Row pairs of _normal_equations_joint's nine products: the six of J^T J, then J^T r.
+_UI9 = np.array([i for i, _ in _UPPER] + [0, 1, 2])
+_UJ9 = np.array([j for _, j in _UPPER] + [3, 3, 3])
+
+
+def _normal_equations_joint(
+    Jr: np.ndarray, n: int, bins: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_normal_equations` of a (2, 4, L) Jacobian-and-residual array (see
+    ``_Problem.projector``) with its nine-column ``bins``: the same products and
+    sums, all nine per sighting in one product and one reduce."""
+    cols = np.add.reduce(Jr.take(_UI9, axis=1) * Jr.take(_UJ9, axis=1), axis=0)
+    u = np.bincount(bins, cols.reshape(-1), minlength=9 * n).reshape(9, n).T
+    return _symmetric(u, n), u[:, 6:9]
+
+
+def _sq_residuals(Jr: np.ndarray) -> np.ndarray:
+    """(L,) squared residual norms of a (2, 4, L) Jacobian-and-residual array."""
+    r = Jr[:, 3]
+    return np.einsum("il,il->l", r, r)
+
+
 def _symmetric(u: np.ndarray, n: int) -> np.ndarray:
     """(n, 3, 3) symmetric matrices, C order, from the six upper entries in the first
     columns of ``u`` (n, k), in :data:`_UPPER` order."""
@@ -697,11 +719,38 @@ class _Problem:
 
     # ------------------------------------------------------------------ projection
 
+    def projector(self, obs: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """``X_obs -> (2, 4, L)`` residuals and Jacobians of sightings ``obs`` (in camera
+        order) in one component-major array: ``[a, :3, l]`` is ``d uv_a / d X`` and
+        ``[a, 3, l]`` the residual ``uv_a`` of sighting ``l`` (what :meth:`project` gives,
+        laid out for :func:`_normal_equations_joint`).
+
+        For a solver that projects the same sightings many times: on a
+        distortion-free pinhole rig the sightings' camera constants are gathered
+        once (camera.PinholeProjector) and every call is a few NumPy operations.
+        """
+        if self.bank.linear and obs.size <= _PER_CAMERA_ROWS:
+            pinhole = self.bank.pinhole_projector(self.camera.take(obs))
+            observed = np.ascontiguousarray(self.uv.take(obs, axis=0).T)
+            return lambda X_obs: pinhole.residuals_jacobian(X_obs, observed)
+
+        def project(X_obs: np.ndarray) -> np.ndarray:
+            r, J = self.project(obs, X_obs)
+            out = np.empty((2, 4, obs.size))
+            out[:, :3] = J.transpose(1, 2, 0)
+            out[:, 3] = r.T
+            return out
+
+        return project
+
     def project(self, obs: np.ndarray, X_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Residuals (L, 2) px and d uv / d X (L, 2, 3) of sightings ``obs`` at ``X_obs``.
 
         ``obs`` must be in camera order (from :meth:`select`).
         """
+        if self.bank.linear and obs.size <= _PER_CAMERA_ROWS:
+            out = self.projector(obs)(X_obs)
+            return out[:, 3].T, out[:, :3].transpose(2, 0, 1)
         if obs.size <= _PER_CAMERA_ROWS:
             uv, J = self.bank.project_jacobian(self.camera[obs], X_obs)
             return uv - self.uv[obs], J
@@ -943,13 +992,17 @@ class _Problem:
         if not start.all():
             keep = start[local]
             obs, local = obs[keep], local[keep]
-        r, J = self.project(obs, X[local])
-        cost = np.bincount(local, _rowdot(r, r), minlength=K)
+        # The same sightings on every iteration: one projector, and each sighting's
+        # Jacobian and residual in one (2, 4, L) array ``Jr`` (see projector).
+        project = self.projector(obs)
+        Jr = project(X.take(local, axis=0))
+        cost = np.bincount(local, _sq_residuals(Jr), minlength=K)
         # As in the compacting version: a DLT point behind a pinhole camera is not refined.
         behind = start & ~np.isfinite(cost)
         if behind.any():
             keep = ~behind[local]
-            obs, local, r, J = obs[keep], local[keep], r[keep], J[keep]
+            obs, local, Jr = obs[keep], local[keep], Jr[:, :, keep]
+            project = self.projector(obs)
         active = (start & ~behind).tolist()
         n_active = sum(active)
         converged = [False] * K
@@ -962,7 +1015,7 @@ class _Problem:
             if n_active == 0:
                 break
             every = n_active == K  # all points still iterating: no mask needed
-            H, g = _normal_equations(local, J, r, K, bins)
+            H, g = _normal_equations_joint(Jr, K, bins)
             damped = H + (np.array(lam)[:, None] * np.einsum("kii->ki", H))[:, :, None] * _EYE3
             if every:
                 H_out = H
@@ -990,26 +1043,24 @@ class _Problem:
             mask = np.array(active)
             if n_active < K:
                 step_x[~mask] = 0.0  # a point that has left stays where it is
-            r_new, J_new = self.project(obs, X[local] + step_x[local])
-            cost_new = np.bincount(local, _rowdot(r_new, r_new), minlength=K)
+            Jr_new = project(X.take(local, axis=0) + step_x.take(local, axis=0))
+            cost_new = np.bincount(local, _sq_residuals(Jr_new), minlength=K)
             # A NaN cost (a step behind a pinhole camera) is never accepted.
             accept = cost_new <= cost
             if n_active == K and accept.all():
                 X += step_x
-                cost, r, J = cost_new, r_new, J_new
+                cost, Jr = cost_new, Jr_new
                 lam = [max(v * 0.1, _LAMBDA_MIN) for v in lam]
                 continue
             accept &= mask
             np.add(X, step_x, out=X, where=accept[:, None])
             np.copyto(cost, cost_new, where=accept)
-            take = accept[local]
-            np.copyto(r, r_new, where=take[:, None])
-            np.copyto(J, J_new, where=take[:, None, None])
+            np.copyto(Jr, Jr_new, where=accept[local])
             lam = [
                 max(v * 0.1, _LAMBDA_MIN) if ok else (min(v * 10.0, _LAMBDA_MAX) if act else v)
                 for v, ok, act in zip(lam, accept.tolist(), active)
             ]
-        self._store(obs, r)
+        self._store(obs, Jr[:, 3].T)
         if H_out is None:  # every point left before its first iteration
             H_out = np.full((K, 3, 3), np.nan)
         # Converged on the step test (its J^T J is at the point), or loosely.

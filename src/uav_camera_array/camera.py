@@ -23,6 +23,7 @@ undistort).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -955,17 +956,20 @@ class PinholeProjector:
         A = self._A
         h = np.einsum("ijl,jl->il", A, points_world.T - self._C)
         out = np.empty((2, 4, self.size))
-        with np.errstate(invalid="ignore", divide="ignore"):
+        front = h[2] > 0
+        every = front.all()
+        # (Points at or behind a camera's plane divide by zero; the usual call has none
+        # and skips the error-state switch.)
+        with contextlib.nullcontext() if every else np.errstate(invalid="ignore", divide="ignore"):
             iz = 1.0 / h[2]
             uv = h[:2] * iz
             # d (h_a / h2) / dX = (A_a - (h_a / h2) A_2) / h2.
             np.multiply(A[:2] - uv[:, None, :] * A[2], iz, out=out[:, :3])
-        if observed is None:
-            out[:, 3] = uv
-        else:
-            np.subtract(uv, observed, out=out[:, 3])
-        front = h[2] > 0
-        if not front.all():
+            if observed is None:
+                out[:, 3] = uv
+            else:
+                np.subtract(uv, observed, out=out[:, 3])
+        if not every:
             out[:, :, ~front] = np.nan
         return out
 

@@ -183,7 +183,11 @@ def triangulate(
     status = np.full(P, OK, dtype=np.int64)
     # Sightings whose pixel does not undistort (outside a fisheye's image circle)
     # carry no ray and cannot be used.
-    inlier = np.all(np.isfinite(prob.ray), axis=1)
+    # (A distortion-free pinhole camera undistorts every finite pixel.)
+    if prob.bank.linear:
+        inlier = np.ones(prob.n_obs, dtype=bool)
+    else:
+        inlier = np.all(np.isfinite(prob.ray), axis=1)
     use = slice(None) if inlier.all() else inlier  # (a view instead of a masked copy)
     status[prob.n_cameras(use) < params.min_views] = FEW_VIEWS
     status[(status == OK) & (prob.parallax_deg(use) < params.min_parallax_deg)] = PARALLEL
@@ -627,18 +631,19 @@ class _Problem:
         for name, arr in (("point", point), ("camera", camera)):
             if M and arr.dtype.kind not in "iu":  # np.issubdtype(integer), without its cost
                 raise TriangulationError(f"triangulate: {name}: expected integers, got {arr.dtype}")
-        if M and (camera.min() < 0 or camera.max() >= len(self.cameras)):
+        # (Each extreme computed once: these reductions are a good part of a small call.)
+        cmin, cmax = (int(camera.min()), int(camera.max())) if M else (0, 0)
+        if cmin < 0 or cmax >= len(self.cameras):
             raise TriangulationError(
-                f"triangulate: camera: index {int(camera.max() if camera.max() >= len(self.cameras) else camera.min())} "
+                f"triangulate: camera: index {cmax if cmax >= len(self.cameras) else cmin} "
                 f"outside the {len(self.cameras)} cameras"
             )
-        if M and point.min() < 0:
-            raise TriangulationError(f"triangulate: point: negative index {int(point.min())}")
-        P = int(point.max()) + 1 if (n_points is None and M) else int(n_points or 0)
-        if M and point.max() >= P:
-            raise TriangulationError(
-                f"triangulate: point: index {int(point.max())} but n_points is {P}"
-            )
+        pmin, pmax = (int(point.min()), int(point.max())) if M else (0, -1)
+        if pmin < 0:
+            raise TriangulationError(f"triangulate: point: negative index {pmin}")
+        P = pmax + 1 if n_points is None else int(n_points)
+        if pmax >= P:
+            raise TriangulationError(f"triangulate: point: index {pmax} but n_points is {P}")
         if not np.isfinite(uv).all():
             raise TriangulationError(
                 f"triangulate: uv: {int((~np.isfinite(uv)).any(axis=1).sum())} non-finite pixels"
@@ -646,8 +651,9 @@ class _Problem:
         if not (math.isfinite(sigma_px) and sigma_px > 0):
             raise TriangulationError(f"triangulate: sigma_px: must be positive, got {sigma_px}")
 
-        self.point = point.astype(np.int64)
-        self.camera = camera.astype(np.int64)
+        # (Not copied when already int64: the problem only reads them.)
+        self.point = point.astype(np.int64, copy=False)
+        self.camera = camera.astype(np.int64, copy=False)
         self.uv = uv
         self.n_points = P
         self.n_obs = M
@@ -657,7 +663,7 @@ class _Problem:
         self.bank = CameraBank.of(self.cameras)
         self.R = self.bank.R
         self.C = self.bank.C
-        self.centre = self.C[self.camera]
+        self.centre = self.C.take(self.camera, axis=0)
         # Hartley normalisation for the DLT: the cameras' centroid at the origin and
         # their RMS distance from it 1, so that A^T A is well conditioned. (The
         # inhomogeneous part of the solution does not depend on it; eq. 10's
@@ -770,17 +776,20 @@ class _Problem:
 
     # ------------------------------------------------------------------- solving
 
-    def dlt(self, pts: np.ndarray, obs: np.ndarray, local: np.ndarray) -> np.ndarray:
+    def dlt(
+        self, pts: np.ndarray, obs: np.ndarray, local: np.ndarray, bins: np.ndarray | None = None
+    ) -> np.ndarray:
         """Normalised DLT (Yang et al. 2016, eqs. 8-10, on bearings) of points ``pts``.
 
         ``obs`` are their usable sightings and ``local`` the position of each
         sighting's point in ``pts``. Returns (K, 3), NaN for points at infinity.
+        ``bins``: :func:`_bins` of ``local`` for ten columns, when the caller has them.
         """
         K = pts.size
         # (3, L) component rows: elementwise products of contiguous rows are much
         # faster than of the strided columns of an (L, 3) array.
-        c = self.centre_n[:, self.camera[obs]]
-        d = np.ascontiguousarray(self.ray[obs].T)
+        c = self.centre_n.take(self.camera.take(obs), axis=1)
+        d = np.ascontiguousarray(self.ray.take(obs, axis=0).T)
         # Rows u^T [I | -C] for the two unit vectors u orthogonal to d: their
         # outer products sum to the projector I - d d^T, so the view's block of
         # A^T A is [I, -C]^T (I - d d^T) [I, -C] = [[Pp, -Pp C], [-C^T Pp, C^T Pp C]].
@@ -789,7 +798,10 @@ class _Problem:
         dc = np.add.reduce(d * c, axis=0)  # d . C, summed over the rows in order
         np.subtract(c, d * dc, out=cols[6:9])  # rows of Pp C
         np.add.reduce(c * cols[6:9], axis=0, out=cols[9])  # C^T Pp C
-        sums = _segment_sum(local, cols.T, K)
+        if bins is None:
+            sums = _segment_sum(local, cols.T, K)
+        else:  # (the same sums)
+            sums = np.bincount(bins, cols.reshape(-1), minlength=10 * K).reshape(10, K).T
         M11 = _symmetric(sums, K)
         b = sums[:, 6:9]  # -m12, with m12 the upper right column of A^T A
         m22 = sums[:, 9]
@@ -835,10 +847,14 @@ class _Problem:
             pos[pts] = np.arange(K)
             local = pos[self.point[obs]]
 
-        X0 = self.dlt(pts, obs, local)
+        # Frame-set sizes: one set of sum bins for the DLT's ten columns, whose first
+        # nine columns' bins are the LM's.
+        small = K <= _SMALL_BATCH and obs.size <= _SPARSE_SUM_ROWS
+        bins = _bins(local, K, 10) if small else None
+        X0 = self.dlt(pts, obs, local, bins)
         start = np.all(np.isfinite(X0), axis=1)
         Xs, converged, behind, H, h_fresh, cost = self._levenberg_marquardt(
-            obs, local, X0, start, params
+            obs, local, X0, start, params, bins
         )
         self.H[pts] = H
         self.h_fresh[pts] = h_fresh & converged
@@ -860,6 +876,7 @@ class _Problem:
         X0: np.ndarray,
         start: np.ndarray,
         params: TriangulationParams,
+        bins: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Batched LM on the reprojection error (fisheye paper eq. 3) from ``X0``.
 
@@ -877,7 +894,7 @@ class _Problem:
         results, else :meth:`_levenberg_marquardt_compacting`.
         """
         if X0.shape[0] <= _SMALL_BATCH:
-            return self._levenberg_marquardt_masked(obs, local, X0, start, params)
+            return self._levenberg_marquardt_masked(obs, local, X0, start, params, bins)
         return self._levenberg_marquardt_compacting(obs, local, X0, start, params)
 
     def _levenberg_marquardt_compacting(
@@ -977,6 +994,7 @@ class _Problem:
         X0: np.ndarray,
         start: np.ndarray,
         params: TriangulationParams,
+        bins: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`_levenberg_marquardt` for small batches, with the same results.
 
@@ -991,7 +1009,7 @@ class _Problem:
         X = X0.copy()
         if not start.all():
             keep = start[local]
-            obs, local = obs[keep], local[keep]
+            obs, local, bins = obs[keep], local[keep], None
         # The same sightings on every iteration: one projector, and each sighting's
         # Jacobian and residual in one (2, 4, L) array ``Jr`` (see projector).
         project = self.projector(obs)
@@ -1001,7 +1019,7 @@ class _Problem:
         behind = start & ~np.isfinite(cost)
         if behind.any():
             keep = ~behind[local]
-            obs, local, Jr = obs[keep], local[keep], Jr[:, :, keep]
+            obs, local, Jr, bins = obs[keep], local[keep], Jr[:, :, keep], None
             project = self.projector(obs)
         active = (start & ~behind).tolist()
         n_active = sum(active)
@@ -1010,13 +1028,19 @@ class _Problem:
         lam = [params.initial_damping] * K
         H_out = np.full((K, 3, 3), np.nan) if n_active < K else None
         tol = params.step_tolerance_px
-        bins = _bins(local, K, 9)  # the sightings stay the same: one set of sum bins
+        # The sightings stay the same: one set of sum bins (the first nine columns' of
+        # the caller's, which come in the same layout).
+        bins = _bins(local, K, 9) if bins is None else bins[: 9 * local.size]
         for _ in range(params.max_iterations):
             if n_active == 0:
                 break
             every = n_active == K  # all points still iterating: no mask needed
             H, g = _normal_equations_joint(Jr, K, bins)
-            damped = H + (np.array(lam)[:, None] * np.einsum("kii->ki", H))[:, :, None] * _EYE3
+            # H + lam diag(H): each diagonal entry plus lam times itself, in place on a copy
+            # (the flat view's every fourth entry is the diagonal).
+            damped = H.copy()
+            diag = damped.reshape(K, 9)[:, ::4]
+            diag += np.array(lam)[:, None] * diag
             if every:
                 H_out = H
             else:

@@ -767,6 +767,9 @@ class CameraBank:
         K[:, 0, 0], K[:, 0, 1], K[:, 0, 2] = self.fx, self.skew, self.cx
         K[:, 1, 1], K[:, 1, 2], K[:, 2, 2] = self.fy, self.cy, 1.0
         self.KRt = K @ self.R.transpose(0, 2, 1)
+        # Its inverse R K^-1 takes a pixel (u, v, 1) to a world-frame ray (see rays);
+        # only used where ``linear`` (K is then invertible: fx, fy > 0).
+        self.RKinv = self.R @ np.linalg.inv(K)
 
     _cache: dict[tuple[int, ...], CameraBank] = {}
 
@@ -827,8 +830,17 @@ class CameraBank:
 
     def rays(self, cam: np.ndarray, uv: np.ndarray) -> np.ndarray:
         """(M, 3) unit world-frame rays of raw pixels ``uv`` seen by cameras ``cam``
-        (:meth:`bearings` rotated by each camera's ``R``; NaN where they are)."""
+        (:meth:`bearings` rotated by each camera's ``R``; NaN where they are).
+
+        A ``linear`` bank's rays are ``R K^-1 (u, v, 1)`` normalised: the same to
+        rounding, in a few calls instead of the bearings' and the rotation's dozens.
+        """
         cam = np.asarray(cam, np.int64)
+        if self.linear:
+            Q = self.RKinv.take(cam, axis=0)
+            h = np.einsum("lij,lj->li", Q[:, :, :2], uv) + Q[:, :, 2]
+            # (R^T h = K^-1 (u, v, 1) has third component 1, so |h| >= 1: no zero division.)
+            return h / np.sqrt(np.einsum("ij,ij->i", h, h))[:, None]
         b = self.bearings(cam, uv)
         R = self.R.take(cam, axis=0)
         return b[:, 0, None] * R[:, :, 0] + b[:, 1, None] * R[:, :, 1] + b[:, 2, None] * R[:, :, 2]

@@ -37,6 +37,7 @@ covariance describes it (benchmarks/triangulation_accuracy.py measures both).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -190,7 +191,7 @@ def triangulate(
         inlier = np.all(np.isfinite(prob.ray), axis=1)
     use = slice(None) if inlier.all() else inlier  # (a view instead of a masked copy)
     status[prob.n_cameras(use) < params.min_views] = FEW_VIEWS
-    status[(status == OK) & (prob.parallax_deg(use) < params.min_parallax_deg)] = PARALLEL
+    status[(status == OK) & prob.parallel(use, params.min_parallax_deg)] = PARALLEL
 
     todo = status == OK
     X, status = prob.solve(todo, inlier, X, status, params)
@@ -217,7 +218,7 @@ def triangulate(
             resolve = np.zeros(P, dtype=bool)
             resolve[prob.point[drop]] = True
             status[resolve] = OK
-            status[resolve & (prob.parallax_deg(inlier) < params.min_parallax_deg)] = PARALLEL
+            status[resolve & prob.parallel(inlier, params.min_parallax_deg)] = PARALLEL
             resolve &= status == OK
             X, status = prob.solve(resolve, inlier, X, status, params)
 
@@ -707,10 +708,13 @@ class _Problem:
         )
         return (seen.reshape(self.n_points, n_cam) > 0).sum(axis=1)
 
-    def parallax_deg(self, use: np.ndarray | slice) -> np.ndarray:
-        """(P,) twice the largest angle between a used ray (mask or slice) and the rays' mean direction.
+    def parallel(self, use: np.ndarray | slice, min_deg: float) -> np.ndarray:
+        """(P,) whether a point's parallax is below ``min_deg``: twice the largest angle
+        between a used ray (mask or slice) and the rays' mean direction.
 
         For two views this is the angle between the rays; it is 0 for parallel rays.
+        Tested on the cosines (the smallest against ``cos(min_deg / 2)``, the same test
+        to rounding) without the angles themselves.
         """
         idx = self.point[use]
         d = self.ray[use]
@@ -721,7 +725,7 @@ class _Problem:
         cos = np.einsum("ij,ij->i", d, mean[idx])
         worst = np.ones(self.n_points)
         np.minimum.at(worst, idx, cos)
-        return 2.0 * np.degrees(np.arccos(np.clip(worst, -1.0, 1.0)))
+        return worst > math.cos(math.radians(min_deg) / 2.0)
 
     # ------------------------------------------------------------------ projection
 
@@ -1169,10 +1173,9 @@ class _Problem:
     def finish(self, X: np.ndarray, status: np.ndarray, inlier: np.ndarray) -> Triangulation:
         """Final checks (cheirality, a usable normal matrix) and the result arrays."""
         P = self.n_points
-        finite = np.all(np.isfinite(X), axis=1)
         # Every point solved from every sighting (the usual frame set): no masks.
-        simple = finite.all() and inlier.all()
-        valid_obs = True if simple else finite[self.point]
+        simple = bool(inlier.all()) and bool(np.isfinite(X).all())
+        valid_obs = True if simple else np.all(np.isfinite(X), axis=1)[self.point]
         # Rejected sightings (and any left stale) still get a residual at the solution.
         if not (simple and self.fresh.all()):
             stale = self.select(valid_obs & ~self.fresh)
@@ -1191,16 +1194,17 @@ class _Problem:
                 residuals[obs, 0],
             )
         # Behind: against an observed ray (any model), or no projection (pinhole
-        # models project NaN at zero or negative depth).
-        with np.errstate(invalid="ignore"):
-            bad = (_rowdot(X[pt] - centre, ray) <= 0) | ~np.isfinite(res_u)
+        # models project NaN at zero or negative depth). (All finite but the residuals
+        # when simple: no error-state switch needed.)
+        with contextlib.nullcontext() if simple else np.errstate(invalid="ignore"):
+            bad = (_rowdot(X.take(pt, axis=0) - centre, ray) <= 0) | ~np.isfinite(res_u)
         if bad.any():
             status[(status == OK) & (np.bincount(pt[bad], minlength=P) > 0)] = BEHIND
 
         n_views = self.views_per_point if simple else np.bincount(self.point[inlier], minlength=P)
         H = self.H
-        need = (status == OK) & ~self.h_fresh
-        if not self.h_fresh.all() and need.any():
+        need = None if self.h_fresh.all() else (status == OK) & ~self.h_fresh
+        if need is not None and need.any():
             o = self.select(need[self.point] & inlier)
             H_need, _ = _normal_equations(
                 self.point[o], self.project(o, X[self.point[o]])[1], None, P
@@ -1222,7 +1226,8 @@ class _Problem:
             cov[ok[good]] = self.sigma_px**2 * inv[good]
             status[ok[~good]] = PARALLEL
             ok = status == OK
-        with np.errstate(invalid="ignore", divide="ignore"):
+        # (Every cost is a finite sum when all points are usable: no error-state switch.)
+        with contextlib.nullcontext() if usable else np.errstate(invalid="ignore", divide="ignore"):
             rms = np.sqrt(self.cost / np.maximum(n_views, 1))
         # The masking is only needed where some point failed (X and rms are this
         # call's own arrays: returned as they are otherwise).

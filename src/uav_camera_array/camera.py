@@ -770,6 +770,9 @@ class CameraBank:
         # Its inverse R K^-1 takes a pixel (u, v, 1) to a world-frame ray (see rays);
         # only used where ``linear`` (K is then invertible: fx, fy > 0).
         self.RKinv = self.R @ np.linalg.inv(K)
+        # Component-major copies (camera index last) that PinholeProjector gathers from.
+        self._KRt_cm = np.ascontiguousarray(self.KRt.transpose(1, 2, 0))  # (3, 3, n)
+        self._C_cm = np.ascontiguousarray(self.C.T)  # (3, n)
 
     _cache: dict[tuple[int, ...], CameraBank] = {}
 
@@ -780,7 +783,7 @@ class CameraBank:
 
         Raises CameraError for an empty list.
         """
-        key = tuple(id(c) for c in cameras)
+        key = tuple(map(id, cameras))
         bank = cls._cache.get(key)
         # The bank holds its cameras, so their ids cannot be reused while it is cached:
         # the same ids are the same camera objects.
@@ -942,8 +945,8 @@ class PinholeProjector:
             raise CameraError("pinhole projector: the bank has distorted or fisheye cameras")
         cam = np.asarray(cam, np.int64)
         self.size = int(cam.shape[0])
-        self._A = np.ascontiguousarray(bank.KRt.take(cam, axis=0).transpose(1, 2, 0))  # (3, 3, L)
-        self._C = np.ascontiguousarray(bank.C.take(cam, axis=0).T)  # (3, L)
+        self._A = bank._KRt_cm.take(cam, axis=2)  # (3, 3, L), contiguous
+        self._C = bank._C_cm.take(cam, axis=1)  # (3, L)
 
     def project_jacobian(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (L, 2) of the sightings at world points (L, 3) and ``d uv / d X`` (L, 2, 3).

@@ -203,7 +203,8 @@ def triangulate(
             # frame set, ends the search before its bookkeeping.
             with np.errstate(invalid="ignore"):
                 suspect = (status == OK) & (prob.cost > thr * thr)
-            if not (suspect.any() or (status == BEHIND).any() or (status == DIVERGED).any()):
+            by_status = np.bincount(status, minlength=len(STATUS_NAMES))
+            if not (suspect.any() or by_status[BEHIND] or by_status[DIVERGED]):
                 break
             counts = np.bincount(prob.point[inlier], minlength=P)
             enough = counts >= 3
@@ -840,9 +841,14 @@ class _Problem:
         if pts.size == 0:
             return X, status
         K = pts.size
-        self.fresh[todo[self.point]] = False
-        self.h_fresh[todo] = False
-        if K == self.n_points:  # every point (the first solve): local is global
+        every = K == self.n_points
+        if every:
+            self.fresh.fill(False)
+            self.h_fresh.fill(False)
+        else:
+            self.fresh[todo[self.point]] = False
+            self.h_fresh[todo] = False
+        if every:  # every point (the first solve): local is global
             obs = self.by_camera if inlier.all() else self.select(inlier)
             local = self.point[obs]
         else:
@@ -860,9 +866,12 @@ class _Problem:
         Xs, converged, behind, H, h_fresh, cost = self._levenberg_marquardt(
             obs, local, X0, start, params, bins
         )
-        self.H[pts] = H
-        self.h_fresh[pts] = h_fresh & converged
-        self.cost[pts] = cost
+        if every:  # (the LM's own arrays, not used by it after it returns)
+            self.H, self.h_fresh, self.cost = H, h_fresh & converged, cost
+        else:
+            self.H[pts] = H
+            self.h_fresh[pts] = h_fresh & converged
+            self.cost[pts] = cost
 
         if converged.all():  # (converged implies a start and not behind: statuses stay OK)
             X[pts] = Xs
@@ -1053,11 +1062,12 @@ class _Problem:
                 damped = np.where(mask[:, None, None], damped, _EYE3)
                 np.copyto(H_out, H, where=mask[:, None, None])
             step_x = _solve_spd(damped, -g)
-            step = np.sqrt(np.maximum(_quadratic(step_x, H), 0.0)).tolist()
+            quad = _quadratic(step_x, H).tolist()
             for k in range(K):
                 if not active[k]:
                     continue
-                s, small = step[k], lam[k] <= 1.0
+                # (max keeps a NaN as np.maximum does; both square roots are exact IEEE.)
+                s, small = math.sqrt(max(quad[k], 0.0)), lam[k] <= 1.0
                 loose[k] = s <= _LOOSE_STEP_PX and small
                 if s <= tol and small:  # done (NaN compares False: stuck below)
                     converged[k] = True

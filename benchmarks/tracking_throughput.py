@@ -7,10 +7,10 @@ Target: at least 10x real time at 90 Hz on one core, i.e. at most
 
 The association runs as the associator node and the offline commands run it
 (``AssociatorStage`` with the tracker's predictions): once with the full search
-over every seeding camera pair on every frame set (``full_search_interval: 1``)
+over every seeding camera pair on every frame set (``full_search_period: 0``)
 and once with the shipped schedule (the full search every
-``full_search_interval`` frame sets while every confirmed track is found, the
-groups grown from the predictions between). Besides the mean, the 99th
+``full_search_period`` s -- every fifth 90 Hz frame set -- while every
+confirmed track is found, the groups grown from the predictions between). Besides the mean, the 99th
 percentile of the per-frame-set time shows what a frame set with the full
 search costs.
 
@@ -73,11 +73,11 @@ def naive_pairs(cams, fs: FrameSet, gate: float) -> int:
     return n
 
 
-def one_pass(cams, sets, method: str, interval: int):
+def one_pass(cams, sets, method: str, period: float):
     rig = Rig(cams)
     stage = TrackerStage(rig, {"triangulation": {"method": method, "sigma_px": 0.5}})
     assoc = AssociatorStage(
-        rig, AssociationParams(full_search_interval=interval), predictor=stage.predict
+        rig, AssociationParams(full_search_period=period), predictor=stage.predict
     )
     t_assoc = t_tri = t_track = 0.0
     per_set = []
@@ -137,15 +137,15 @@ def main() -> None:
         base.append((CLOCK() - t0) / len(sets))
     b = min(base)
     print(f"baseline (naive per-pair eq. 5 + Hungarian only): {b * 1e3:.3f} ms per set")
-    shipped = AssociationParams().full_search_interval
-    for interval in dict.fromkeys((1, shipped)):
+    shipped = AssociationParams().full_search_period
+    for period in dict.fromkeys((0.0, shipped)):
         print(
-            f"full search every {interval} frame set(s)"
-            + (" (the shipped schedule)" if interval == shipped else "")
-            + ":"
+            "full search on every frame set:"
+            if period == 0
+            else f"full search every {period:g} s (the shipped schedule):"
         )
         for method in ("lm", "rays"):
-            runs = [one_pass(cams, sets, method, interval) for _ in range(args.repeat)]
+            runs = [one_pass(cams, sets, method, period) for _ in range(args.repeat)]
             best = min(runs, key=lambda r: r[0] + r[1] + r[2])
             ta, tt, tk, confirmed, searched, p99 = best
             total = ta + tt + tk

@@ -27,6 +27,6 @@ associator:
     min_parallax_deg: 0.2           # deg between two rays for their crossing to seed a group
     max_detections: 400             # per camera and frame, largest by area; the rest is dropped
     # Tracked UAVs are found from their predictions; the search over every camera pair (new
-    # UAVs) runs every full_search_interval frame sets, and at once when a prediction finds
-    # nothing, while a new UAV is being confirmed and when nothing is tracked.
-    full_search_interval: 5         # frame sets; 1 = search every frame set
+    # UAVs) runs every full_search_period s, and at once when a prediction finds nothing,
+    # while a new UAV is being confirmed and when nothing is tracked.
+    full_search_period: 0.05        # s (in stamps); 0 = search every frame set

@@ -1,6 +1,6 @@
 """Tracked frame sets: groups grown from the tracks' predictions, the full search on a schedule.
 
-Between full searches (every ``full_search_interval`` frame sets) the associator
+Between full searches (every ``full_search_period`` seconds) the associator
 looks only where the confirmed tracks are predicted; it searches the whole
 frame set again at once when a prediction finds no group, while the last full
 search found a group no track predicted (a UAV being confirmed), and when no
@@ -30,6 +30,8 @@ from uav_camera_array.tracking import TrackerStage
 from uav_camera_array.types import DetectionFrame, Detections
 
 SIGMA_PX = 0.5
+RATE = 30.0  # Hz, the simulated cameras' (triggered together)
+EVERY_FIFTH = 4.5 / RATE  # s: a period that searches every fifth frame set
 
 
 def _sets(frames) -> list[FrameSet]:
@@ -67,12 +69,10 @@ def _truth(traj, stamp: float) -> np.ndarray:
     return np.vstack([t.position(stamp) for t in traj])
 
 
-def _run(cams, sets, interval: int):
+def _run(cams, sets, period: float):
     """Association and tracking over ``sets``; the stages and each set's observations."""
     tracker = TrackerStage(Rig(cams), {"triangulation": {"sigma_px": SIGMA_PX}})
-    assoc = AssociatorStage(
-        Rig(cams), {"full_search_interval": interval}, predictor=tracker.predict
-    )
+    assoc = AssociatorStage(Rig(cams), {"full_search_period": period}, predictor=tracker.predict)
     out = []
     for fs in sets:
         obs = assoc.process(fs)
@@ -101,16 +101,16 @@ def test_without_the_search_and_without_predictions_there_are_no_groups(flight):
     assert len(assoc.associate(sets[0], np.zeros((0, 3)), search=False)) == 0
 
 
-def test_with_interval_one_every_frame_set_is_searched(flight):
+def test_with_period_zero_every_frame_set_is_searched(flight):
     cams, _, sets = flight
-    assoc, _, _ = _run(cams, sets, 1)
+    assoc, _, _ = _run(cams, sets, 0.0)
     assert assoc.full_searches == assoc.framesets == len(sets)
 
 
-def test_while_tracking_the_full_search_runs_once_per_interval(flight):
+def test_while_tracking_the_full_search_runs_once_per_period(flight):
     cams, _, sets = flight
-    every, _, _ = _run(cams, sets, 1)
-    sched, _, _ = _run(cams, sets, 5)
+    every, _, _ = _run(cams, sets, 0.0)
+    sched, _, _ = _run(cams, sets, EVERY_FIFTH)
     # Until the five tracks are confirmed every set is searched; from then on one in five.
     assert sched.full_searches < 0.45 * len(sets)
     assert sched.full_searches >= len(sets) // 5
@@ -119,8 +119,8 @@ def test_while_tracking_the_full_search_runs_once_per_interval(flight):
 
 def test_the_schedule_tracks_the_same_uavs_as_searching_every_frame_set(flight):
     cams, traj, sets = flight
-    _, t_every, obs_every = _run(cams, sets, 1)
-    _, t_sched, obs_sched = _run(cams, sets, 5)
+    _, t_every, obs_every = _run(cams, sets, 0.0)
+    _, t_sched, obs_sched = _run(cams, sets, EVERY_FIFTH)
     a = t_every.tracker.track_set().tracks
     b = t_sched.tracker.track_set().tracks
     assert len(a) == len(b) == 5
@@ -175,15 +175,14 @@ def _with_late_uav(cams, start: float):
     return _sets(frames)
 
 
-def test_a_new_uav_is_grouped_within_one_interval_of_appearing():
+def test_a_new_uav_is_grouped_within_one_period_of_appearing():
     cams = ring_rig(4)
     start = 1.0
     sets = _with_late_uav(cams, start)
-    interval = 5
-    assoc, tracker, out = _run(cams, sets, interval)
+    assoc, tracker, out = _run(cams, sets, EVERY_FIFTH)
     first_seen = next(i for i, fs in enumerate(sets) if fs.stamp >= start)
     found = next(i for i, obs in enumerate(out) if i >= first_seen and obs.n_groups == 2)
-    assert found - first_seen < interval
+    assert sets[found].stamp - sets[first_seen].stamp <= EVERY_FIFTH
     # Found once, it is grouped in every frame set after (searched until confirmed).
     assert all(obs.n_groups == 2 for obs in out[found:])
     assert len(tracker.tracker.track_set().tracks) == 2
@@ -198,7 +197,7 @@ def test_a_prediction_that_finds_no_group_brings_the_full_search_at_once(flight)
         p[0] += bad
         return p
 
-    stage = AssociatorStage(Rig(cams), {"full_search_interval": 1000}, predictor=predictor)
+    stage = AssociatorStage(Rig(cams), {"full_search_period": 1000.0}, predictor=predictor)
     assoc = Associator(cams, AssociationParams())
     for fs in sets[:10]:
         got = stage.process(fs)
@@ -211,8 +210,15 @@ def test_a_prediction_that_finds_no_group_brings_the_full_search_at_once(flight)
     assert stage.full_searches == 10
 
 
-def test_the_interval_is_a_validated_parameter():
+def test_the_period_is_a_validated_parameter():
     from uav_camera_array.config import ConfigError
 
-    with pytest.raises(ConfigError, match="full_search_interval"):
-        AssociatorStage(Rig(ring_rig(2)), {"full_search_interval": 0})
+    with pytest.raises(ConfigError, match="full_search_period"):
+        AssociatorStage(Rig(ring_rig(2)), {"full_search_period": -1.0})
+
+
+def test_a_rig_slower_than_the_period_searches_every_frame_set(flight):
+    # 30 Hz frame sets are 33 ms apart: a 20 ms period searches each one.
+    cams, _, sets = flight
+    assoc, _, _ = _run(cams, sets, 0.02)
+    assert assoc.full_searches == len(sets)

@@ -141,13 +141,14 @@ class AssociationParams:
         "per camera and frame, the largest detections (by area) kept; the rest is clutter",
         min=1,
     )
-    full_search_interval: int = param(
-        5,
+    full_search_period: float = param(
+        0.05,
         "while every confirmed track is found, search the whole frame set (every camera pair) "
-        "only every this many frame sets and grow the groups from the predictions between "
-        "(1: every frame set); the search also runs at once when a prediction finds no group, "
+        "only this often (s, in stamps) and grow the groups from the predictions between "
+        "(0: every frame set); the search also runs at once when a prediction finds no group "
+        "(or one of fewer than min_views views), "
         "while the last search found a group no track predicted, and whenever no track is predicted",
-        min=1,
+        min=0.0,
     )
 
 
@@ -392,6 +393,7 @@ class AssociationStats:
     candidates: int = 0
     groups: int = 0
     predicted: int = 0
+    predicted_full: int = 0  # predicted groups with the views an unpredicted one needs
 
 
 def epipolar_cost_sphere(
@@ -490,9 +492,12 @@ class Associator:
         ok = (n_views >= need) & (rms <= p.reprojection_gate_px)
         if p.max_range > 0:
             ok &= self._in_range(view, X)
-        group, place, pred = self._select(view, views, n_views, rms, predicted, need, ok)
+        group, place, pred, size = self._select(view, views, n_views, rms, predicted, need, ok)
         self.stats.groups = len(pred)
         self.stats.predicted = int(sum(pred))
+        self.stats.predicted_full = sum(
+            1 for pr, k in zip(pred, size) if pr and k >= need_unpredicted
+        )
         return self._observations(frameset.stamp, view, group, place)
 
     # ------------------------------------------------------------------ steps
@@ -819,8 +824,8 @@ class Associator:
         with a better one keeps its other views if it still has enough of them (two
         UAVs merged into one blob in one camera). Returns, per chosen sighting, its
         group and its place ``slot * N + det`` in the padded (n, N) layout (groups in
-        choice order, slots ascending within a group), and each group's predicted
-        flag; counts the candidates in ``stats``. A plain Python loop (and sort) over
+        choice order, slots ascending within a group), each group's predicted
+        flag and its number of views; counts the candidates in ``stats``. A plain Python loop (and sort) over
         a few candidates of at most 16 views: cheaper than NumPy calls on rows that
         short.
         """
@@ -839,6 +844,7 @@ class Associator:
         out_g: list[int] = []
         out_k: list[int] = []
         out_pred: list[bool] = []
+        out_size: list[int] = []
         for r in order:
             members = [k for k, d in zip(rows[r], found[r]) if d >= 0]
             free = [k for k in members if k not in used]
@@ -848,7 +854,8 @@ class Associator:
             out_g.extend([len(out_pred)] * len(free))
             out_k.extend(free)
             out_pred.append(bool(pr[r]))
-        return np.array(out_g, np.int64), np.array(out_k, np.int64), out_pred
+            out_size.append(len(free))
+        return np.array(out_g, np.int64), np.array(out_k, np.int64), out_pred, out_size
 
     def _observations(self, stamp: float, v: _Views, group, place) -> Observations:
         if group.size == 0:
@@ -979,10 +986,13 @@ class AssociatorStage:
     While the tracker's predictions find their UAVs, most frame sets are
     associated from the predictions alone (:meth:`Associator.associate` with
     ``search=False``) and the full search over every seeding camera pair runs
-    every ``full_search_interval`` frame sets to find UAVs no track follows yet,
-    as the spot detector searches ROI windows between full frames. The full
-    search runs at once when a prediction finds no group (so a manoeuvre that
-    leaves the prediction's gate costs no sighting), on every frame set while
+    every ``full_search_period`` seconds to find UAVs no track follows yet, as
+    the spot detector searches ROI windows between full frames (the period, not
+    a count of frame sets, bounds how late a new UAV is found: a 90 Hz rig
+    searches every fifth frame set by default, a 20 Hz one every set). The full
+    search runs at once when a prediction finds no group, or one with fewer
+    views than an unpredicted group needs (so a manoeuvre that leaves the
+    prediction's gate costs no sighting), on every frame set while
     the last search found a group no track predicted (a new UAV gets the hits
     that confirm its track), and whenever there is no prediction.
 
@@ -1015,7 +1025,7 @@ class AssociatorStage:
         self.associator = Associator(cameras, self.params)
         self.predictor = predictor
         self.full_searches = 0
-        self._since_search = 0
+        self._last_search: float | None = None
         self._search_next = True
         self._pred_stamp: float | None = None
         self._pred_pos = np.zeros((0, 3))
@@ -1066,25 +1076,27 @@ class AssociatorStage:
         preds = self.predictions(frameset.stamp)
         n_pred = 0 if preds is None else int(np.isfinite(preds).all(axis=1).sum())
         assoc = self.associator
+        last = self._last_search
         search = (
             n_pred == 0
             or self._search_next
-            or self._since_search + 1 >= self.params.full_search_interval
+            or last is None
+            # (1e-6 s: frame sets 1/rate apart reach a period of k/rate despite rounding)
+            or not frameset.stamp - last + 1e-6 < self.params.full_search_period
         )
         if not search:
             obs = assoc.associate(frameset, preds, search=False)
-            # A prediction without its group: the UAV left the prediction's gate (or
-            # the track is a false one); the full search decides.
-            search = assoc.stats.predicted < n_pred
+            # A prediction without its group, or with fewer views than a new UAV
+            # needs: the UAV left the prediction's gate in some camera (or the track
+            # is a false one); the full search, seeded by the detections, decides.
+            search = assoc.stats.predicted_full < n_pred
         if search:
             obs = assoc.associate(frameset, preds)
             self.full_searches += 1
-            self._since_search = 0
+            self._last_search = frameset.stamp
             self._search_next = (
                 assoc.stats.groups > assoc.stats.predicted or assoc.stats.predicted < n_pred
             )
-        else:
-            self._since_search += 1
         self.framesets += 1
         self.groups += obs.n_groups
         return obs

@@ -671,10 +671,14 @@ class _Problem:
         # inhomogeneous part of the solution does not depend on it; eq. 10's
         # unit-norm constraint does, mildly.)
         self.c_bar, self.c_scale, self.centre_n = _hartley(self.bank)
-        # Sightings in camera order: every subset taken from it in order keeps each
-        # camera's rows together.
-        self.by_camera = np.argsort(self.camera, kind="stable")
+        # Sum bins of every sighting for ten columns (the DLT's; their first columns
+        # serve the parallax and LM sums), kept for frame-set sizes where the first
+        # solve takes every sighting in order.
+        self.bins = None
         if M > _PER_CAMERA_ROWS:
+            # Sightings in camera order: every subset taken from it in order keeps each
+            # camera's rows together, as the per-camera slices need.
+            self.by_camera = np.argsort(self.camera, kind="stable")
             # Large batches: per-camera slices beat the bank's per-row gathers.
             self.ray = np.empty((M, 3))
             bounds = np.searchsorted(self.camera[self.by_camera], np.arange(len(self.cameras) + 1))
@@ -683,7 +687,11 @@ class _Problem:
                 if sel.size:
                     self.ray[sel] = self.cameras[c].bearings(uv[sel]) @ self.R[c].T
         else:
+            # The bank's per-row model takes the sightings in any order: they keep theirs.
+            self.by_camera = np.arange(M)
             self.ray = self.bank.rays(self.camera, uv)
+            if M and P <= _SMALL_BATCH:
+                self.bins = _bins(self.point, P, 10)
         self.views_per_point = np.bincount(self.point, minlength=P)
         # Residuals at the current solution, where ``fresh``.
         self.res = np.full((M, 2), np.nan)
@@ -696,7 +704,8 @@ class _Problem:
         self.cost = np.full(P, np.nan)
 
     def select(self, mask: np.ndarray) -> np.ndarray:
-        """Indices of the sightings in ``mask`` (M,), in camera order."""
+        """Indices of the sightings in ``mask`` (M,), in camera order (large batches) or
+        in their own."""
         return self.by_camera[mask[self.by_camera]]
 
     # ------------------------------------------------------------ per-point tests
@@ -719,11 +728,21 @@ class _Problem:
         """
         idx = self.point[use]
         d = self.ray[use]
-        mean = _segment_sum(idx, d, self.n_points)
+        P = self.n_points
+        if self.bins is not None and isinstance(use, slice):  # every sighting: the same sums
+            mean = np.bincount(self.bins[: 3 * d.shape[0]], d.T.reshape(-1), minlength=3 * P)
+            mean = mean.reshape(3, P).T
+        else:
+            mean = _segment_sum(idx, d, P)
         norm = np.sqrt(np.add.reduce(mean * mean, axis=1))  # np.linalg.norm's sum, sans wrapper
-        with np.errstate(invalid="ignore", divide="ignore"):
+        # (A zero mean, no sightings or exactly opposite rays, is the only 0 / 0.)
+        with (
+            contextlib.nullcontext()
+            if norm.all()
+            else np.errstate(invalid="ignore", divide="ignore")
+        ):
             mean /= norm[:, None]
-        cos = np.einsum("ij,ij->i", d, mean[idx])
+        cos = np.einsum("ij,ij->i", d, mean.take(idx, axis=0))
         worst = np.ones(self.n_points)
         np.minimum.at(worst, idx, cos)
         return worst > math.cos(math.radians(min_deg) / 2.0)
@@ -848,7 +867,11 @@ class _Problem:
         else:
             self.fresh[todo[self.point]] = False
             self.h_fresh[todo] = False
-        if every:  # every point (the first solve): local is global
+        bins = None
+        if every and inlier.all() and self.bins is not None:
+            # Every sighting in its own order: the problem's own indices and bins.
+            obs, local, bins = self.by_camera, self.point, self.bins
+        elif every:  # every point (the first solve): local is global
             obs = self.by_camera if inlier.all() else self.select(inlier)
             local = self.point[obs]
         else:
@@ -859,8 +882,8 @@ class _Problem:
 
         # Frame-set sizes: one set of sum bins for the DLT's ten columns, whose first
         # nine columns' bins are the LM's.
-        small = K <= _SMALL_BATCH and obs.size <= _SPARSE_SUM_ROWS
-        bins = _bins(local, K, 10) if small else None
+        if bins is None and K <= _SMALL_BATCH and obs.size <= _SPARSE_SUM_ROWS:
+            bins = _bins(local, K, 10)
         X0 = self.dlt(pts, obs, local, bins)
         start = np.all(np.isfinite(X0), axis=1)
         Xs, converged, behind, H, h_fresh, cost = self._levenberg_marquardt(
@@ -874,6 +897,8 @@ class _Problem:
             self.cost[pts] = cost
 
         if converged.all():  # (converged implies a start and not behind: statuses stay OK)
+            if every:
+                return Xs, status  # (the LM's own array)
             X[pts] = Xs
             return X, status
         status[pts[~start]] = PARALLEL
@@ -1081,7 +1106,7 @@ class _Problem:
             mask = np.array(active)
             if n_active < K:
                 step_x[~mask] = 0.0  # a point that has left stays where it is
-            Jr_new = project(X.take(local, axis=0) + step_x.take(local, axis=0))
+            Jr_new = project((X + step_x).take(local, axis=0))
             cost_new = np.bincount(local, _sq_residuals(Jr_new), minlength=K)
             # A NaN cost (a step behind a pinhole camera) is never accepted.
             accept = cost_new <= cost
@@ -1250,7 +1275,7 @@ class _Problem:
             covariance=cov,
             rms=rms,
             residuals=residuals,
-            inlier=inlier.copy(),
+            inlier=inlier,  # (the caller's own array, not used after this)
             n_views=n_views,
             status=status,
         )

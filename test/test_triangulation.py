@@ -452,3 +452,35 @@ def test_pinhole_fast_path_agrees_with_the_general_camera_model(monkeypatch) -> 
     np.testing.assert_allclose(fast.covariance, general.covariance, rtol=1e-7, atol=1e-15)
     np.testing.assert_allclose(fast.rms, general.rms, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(fast.residuals, general.residuals, rtol=0, atol=1e-8)
+
+
+def test_direct_lapack_calls_equal_numpy_linalg(monkeypatch) -> None:
+    # The small-batch solves call numpy.linalg's LAPACK kernels directly: the same
+    # results as np.linalg.solve / inv bit for bit, LinAlgError on a singular
+    # system, and the public wrappers where the kernels are not importable.
+    import uav_camera_array.triangulation as tri
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(7, 3, 3))
+    H = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    b = rng.normal(size=(7, 3))
+    want_x = np.linalg.solve(H, b[..., None])[..., 0]
+    want_inv = np.linalg.inv(H)
+    for lapack in (tri._LAPACK, None):
+        monkeypatch.setattr(tri, "_LAPACK", lapack)
+        np.testing.assert_array_equal(tri._lapack_solve(H, b), want_x)
+        np.testing.assert_array_equal(tri._lapack_inv(H), want_inv)
+        S = H.copy()
+        S[2] = 0.0
+        with pytest.raises(np.linalg.LinAlgError):
+            tri._lapack_solve(S, b)
+        with pytest.raises(np.linalg.LinAlgError):
+            tri._lapack_inv(S)
+        # The callers' fallback: the singular system NaN (or its pseudo-inverse), the rest solved.
+        x = tri._solve_spd(S, b)
+        np.testing.assert_allclose(np.delete(x, 2, axis=0), np.delete(want_x, 2, axis=0), rtol=1e-9)
+        inv = tri._inverse_3x3(S)
+        assert np.isnan(inv[2]).all()
+        np.testing.assert_allclose(
+            np.delete(inv, 2, axis=0), np.delete(want_inv, 2, axis=0), rtol=1e-9
+        )

@@ -46,6 +46,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse
 
+try:
+    # numpy.linalg's own batched LAPACK kernels, what np.linalg.solve and inv call
+    # (numpy 1.26 and 2.x alike); see _lapack_solve.
+    from numpy.linalg import _umath_linalg as _LAPACK
+except ImportError:  # (a numpy that moved them: the public wrappers instead)
+    _LAPACK = None
+
 from .camera import CameraBank
 from .config import param
 from .errors import UserError
@@ -511,6 +518,34 @@ def _quadratic(x: np.ndarray, H: np.ndarray) -> np.ndarray:
     return _rowdot(Hx, x)
 
 
+def _lapack_solve(H: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(H, b[..., None])[..., 0]`` for float64 (K, 3, 3) and (K, 3).
+
+    The same LAPACK kernel with the same results, called directly: the public
+    wrapper's type checks and error-callback setup cost several times the solves
+    of a frame set's few 3x3 systems. Raises np.linalg.LinAlgError on an exactly
+    singular system, as the wrapper does (the kernel flags it as an invalid value).
+    """
+    if _LAPACK is None:
+        return np.linalg.solve(H, b[..., None])[..., 0]
+    try:
+        with np.errstate(invalid="raise"):
+            return _LAPACK.solve1(H, b)
+    except FloatingPointError:
+        raise np.linalg.LinAlgError("Singular matrix") from None
+
+
+def _lapack_inv(H: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv(H)`` for float64 (K, 3, 3), as :func:`_lapack_solve` calls it."""
+    if _LAPACK is None:
+        return np.linalg.inv(H)
+    try:
+        with np.errstate(invalid="raise"):
+            return _LAPACK.inv(H)
+    except FloatingPointError:
+        raise np.linalg.LinAlgError("Singular matrix") from None
+
+
 def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Batched ``H x = b`` for symmetric positive (semi)definite (K, 3, 3) matrices.
 
@@ -526,7 +561,7 @@ def _solve_spd(H: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     if H.shape[0] <= _SMALL_BATCH:
         try:
-            return np.linalg.solve(H, b[..., None])[..., 0]
+            return _lapack_solve(H, b)
         except np.linalg.LinAlgError:
             pass  # an exactly singular system: the general path below handles it
     inv, det = _adjugate_3x3(H)
@@ -575,7 +610,7 @@ def _inverse_3x3(H: np.ndarray) -> np.ndarray:
     """
     if H.shape[0] <= _SMALL_BATCH:
         try:
-            return np.linalg.inv(H)
+            return _lapack_inv(H)
         except np.linalg.LinAlgError:
             pass  # an exactly singular matrix: NaN for it from the adjugate below
     adj, det = _adjugate_3x3(H)

@@ -61,6 +61,19 @@ def test_subpixel_centre_rms_and_bias_at_snr_20(sigma):
     assert (np.abs(e.mean(axis=0)) <= 0.01).all(), e.mean(axis=0)
 
 
+@pytest.mark.parametrize("sigma", [0.8, 1.2, 2.0, 3.0])
+def test_gaussian_centroid_is_exact_on_noiseless_spots(sigma):
+    # At peak SNR 3000 (noise alone: ~0.0003 px) what is left is the estimator's
+    # own error: the first step (weight on the peak, width measured) and the
+    # fixed-width re-centring converge to the centre of a pixel-integrated
+    # Gaussian at any sub-pixel phase, to ~0.008 px at sigma 0.8 (pixels are not
+    # Gaussian there) and ~0.001 px at 3 (the window truncates the spot).
+    frames, truths = _spot_frames(20, 2, 30, (384, 384), sigma, 3000.0, noise=1.0)
+    e, missed, extra = _errors(SpotDetector(), frames, truths)
+    assert missed == 0 and extra == 0
+    assert np.abs(e).max() < 0.01, np.abs(e).max()
+
+
 def test_matched_centroid_beats_paper_and_binary_moment_centroids():
     frames, truths = _spot_frames(2, 6, 30, (384, 384), 1.5, 20.0)
     rms = {}
@@ -280,6 +293,24 @@ def test_roi_mode_finds_predicted_spots_exactly_as_full_frame():
     assert len(roi) == len(full) == len(truth)
     a, b = np.lexsort(full.uv.T), np.lexsort(roi.uv.T)
     assert np.allclose(full.uv[a], roi.uv[b], atol=1e-9)
+
+
+def test_roi_mode_and_full_frame_pick_the_same_peak_among_equal_brightest_pixels():
+    # mono8 spots often have two brightest pixels of one value: both searches
+    # take the first in raster order, so their windows and centroids agree.
+    img, truth = _roi_scene(seed=15, n=8)
+    img = img.copy()
+    for u, v in np.rint(truth).astype(int):
+        box = img[v - 2 : v + 3, u - 2 : u + 3]
+        iy, ix = np.unravel_index(box.argmax(), box.shape)
+        box[iy, ix + 1] = box[iy + 1, ix] = box[iy, ix]  # right and below: same value
+    det = SpotDetector(SpotParams(full_frame_interval=100))
+    full = det.detect(img)
+    roi = det.detect(img, truth + np.random.default_rng(1).normal(0, 1.5, truth.shape))
+    assert not det.last_full_frame
+    assert len(roi) == len(full) == len(truth)
+    a, b = np.lexsort(full.uv.T), np.lexsort(roi.uv.T)
+    assert np.array_equal(full.uv[a], roi.uv[b])
 
 
 def test_roi_mode_searches_the_full_frame_every_n_frames():

@@ -480,9 +480,9 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
 # Pixels above half maximum cover pi * 2 ln 2 * s^2 = 4.355 s^2 of a Gaussian spot.
 _HALF_MAX_AREA = 4.355
 
-# 0-d arrays of the centroid iteration's constants: p^2 floor, p^2 / sw^2 ceiling,
-# s^2 floor, and 0.5, 1, -0.5 (a 0-d array operand is cheaper than a Python float).
-_CENTROID_CONSTANTS = tuple(np.array(v) for v in (0.05, 0.9, 0.16, 0.5, 1.0, -0.5))
+# 0-d arrays of the centroid iteration's constants: p^2 / sw^2 ceiling, s^2 floor,
+# and 0.5, 1, -0.5 (a 0-d array operand is cheaper than a Python float).
+_CENTROID_CONSTANTS = tuple(np.array(v) for v in (0.9, 0.16, 0.5, 1.0, -0.5))
 
 
 _CENTROID_SETUP: dict[int, tuple[np.ndarray, ...]] = {}
@@ -491,23 +491,22 @@ _CENTROID_SETUP: dict[int, tuple[np.ndarray, ...]] = {}
 def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
     """Constants of the Gaussian centroid on n x n windows (n = 2 half + 1), built once per size.
 
-    Returns u and u^2 (n,), the moment basis (n, 3), the centre limits -half/2 and
-    half/2 and the width limit s_max^2 (0-d arrays), and the first weight's
-    tables: widths s^2 (n*n + 1, 2), the same for x and y, and weights (n*n + 1, n), indexed by the count
-    of pixels above half the peak (0..n*n): the same numbers the iteration
-    would compute, looked up instead of exponentiated.
+    Returns u and u^2 (n,), the moment basis [1, u, u^2] as rows (3, n), the
+    centre limits -half/2 and half/2 and the width limit s_max^2 (0-d arrays),
+    and the first weight's tables, indexed by the count of pixels above half
+    the peak (0..n*n): widths s^2 (n*n + 1,) and weights (n*n + 1, n), the same
+    numbers the iteration would compute, looked up instead of exponentiated.
     """
     if n not in _CENTROID_SETUP:
         u, basis, _ = _window_constants(n)
         half = n // 2
         s_max2 = max(half / 2.5, 0.8) ** 2
         sw2 = np.minimum(np.maximum(np.arange(n * n + 1) / _HALF_MAX_AREA, 0.36), s_max2)
-        w = np.exp(u * u * (_CENTROID_CONSTANTS[5] / sw2)[:, None])
-        sw2 = np.stack([sw2, sw2], axis=1)  # (n*n + 1, 2): the x and the y row's start
+        w = np.exp(u * u * (_CENTROID_CONSTANTS[-1] / sw2)[:, None])
         _CENTROID_SETUP[n] = (
             u,
             u * u,
-            basis,
+            np.ascontiguousarray(basis.T),
             np.array(-0.5 * half),
             np.array(0.5 * half),
             np.array(s_max2),
@@ -518,7 +517,7 @@ def _centroid_setup(n: int) -> tuple[np.ndarray, ...]:
 
 
 def _gaussian_centroid(
-    g: np.ndarray,
+    pair: np.ndarray,
     shift: np.ndarray | None,
     psf_sigma: float,
     n_half: np.ndarray | None = None,
@@ -527,26 +526,33 @@ def _gaussian_centroid(
     """Iterated Gaussian-weighted centroid of background-subtracted windows.
 
     With weight W of width sw centred at c, the weighted centroid of a Gaussian
-    spot of width s at x0 is m = (x0 sw^2 + c s^2) / (s^2 + sw^2); solving for x0
-    gives the update c <- c + (s^2 + sw^2) / sw^2 * (m - c), and the weighted
-    second moment p^2 = s^2 sw^2 / (s^2 + sw^2) (whatever c is) gives s. For a
-    Gaussian spot one step is exact; the next ones re-centre W on the spot, where
-    a constant background residual has no pull and, with sw = s, the noise
-    variance equals the Cramer-Rao bound of a Gaussian spot in white noise
-    (8 pi s^4 sigma^2 / F^2 per axis).
-    ``g`` (K, n, n): the windows; ``shift`` (2, K): each window's centre minus
-    the peak's position (x, y), or None (all windows centred on their peak);
-    ``n_half``: (K,) integer count of pixels above half the peak, which
-    gives the first guess of s^2 (default 1.5^2).
+    spot of width s at x0 is m = (x0 sw^2 + c s^2) / (s^2 + sw^2), and the
+    weighted second moment is p^2 = s^2 sw^2 / (s^2 + sw^2) whatever c is. The
+    first step (W on the peak) measures s from p^2 and solves for x0:
+    c <- c + (s^2 + sw^2) / sw^2 * (m - c), exact for a Gaussian spot. The next
+    ones re-centre a weight as wide as the measured spot, where a constant
+    background residual has no pull and the noise variance equals the
+    Cramer-Rao bound of a Gaussian spot in white noise (8 pi s^4 sigma^2 / F^2
+    per axis). With sw = s the update is c <- 2 m - c: the width is not
+    measured again, since a second estimate from the same pixels would only add
+    its own noise to the step (the same RMS error on rendered spots, a dozen
+    fewer operations per step). With a fixed ``psf_sigma`` every step is that one.
+
+    ``pair`` (2, K, n, n): the windows transposed, then as they are (the x
+    profile is a product with the transposed window: both profiles come from
+    one stacked product). ``shift`` (2, K): each window's centre minus the
+    peak's position (x, y), or None (all windows centred on their peak);
+    ``n_half``: (K,) integer count of pixels above half the peak, which gives
+    the first guess of s^2 (default 1.5^2).
     Returns offsets (2, K) of the centre from the peak and (K,) whether they
     are valid (the weighted sums positive on both axes).
     """
-    k, n = g.shape[0], g.shape[1]
-    u, u2, basis, lo, hi, s2_max, sw2_table, w_table = _centroid_setup(n)
-    prof = np.empty((2, k, n))
-    # The per-window state is kept as (2, K) arrays, x row and y row, and the
-    # constants as 0-d arrays: on arrays this small, a broadcast or a Python
-    # scalar operand costs more than the arithmetic.
+    k, n = pair.shape[1], pair.shape[2]
+    u, u2, basis_t, lo, hi, s2_max, sw2_table, w_table = _centroid_setup(n)
+    p2_frac, s2_min, half_, one, neg_half = _CENTROID_CONSTANTS
+    # The per-window state is kept as (2, K) arrays, x row and y row (the width,
+    # the same on both axes, as (K,)), and the constants as 0-d arrays: on
+    # arrays this small a Python scalar operand costs more than the arithmetic.
     # Window coordinates u: the weight's centre starts on the peak, -shift, and
     # is kept within +-half/2 of the peak (n = 2 half + 1).
     if shift is None:
@@ -555,44 +561,46 @@ def _gaussian_centroid(
         c = (-shift).astype(np.float64)
         lo, hi = lo + c, hi + c
     fixed = psf_sigma > 0
-    sw2 = np.empty((2, k))
-    w_first = None
+    w = None
     if fixed:
-        sw2[:] = psf_sigma**2
-    elif n_half is not None and shift is None:
-        # The first width comes from an integer count: its weights are tabulated.
-        sw2 = sw2_table.take(n_half, axis=0).T  # (2, K): both rows alike
-        w_first = w_table.take(n_half, axis=0)[None]  # (1, K, n): both axes
+        sw2 = np.full(k, psf_sigma**2)
     elif n_half is not None:
-        sw2[:] = np.minimum(np.maximum(n_half / _HALF_MAX_AREA, 0.36), s2_max)
+        sw2 = sw2_table.take(n_half)
+        if shift is None:
+            # The first width comes from an integer count: its weights are tabulated.
+            w = w_table.take(n_half, axis=0)[None]  # (1, K, n): both axes
     else:
-        sw2[:] = np.minimum(2.25, s2_max)
-    p2_min, p2_frac, s2_min, half_, one, neg_half = _CENTROID_CONSTANTS
-    for _ in range(iterations):
-        if w_first is not None:
-            w, w_first = w_first, None
-        elif c is None:
-            w = np.exp(u2 * (neg_half / sw2)[0][:, None])[None]  # (1, K, n): both axes
-        else:
+        sw2 = np.full(k, min(2.25, float(s2_max)))
+    for i in range(iterations):
+        if w is None and c is None:
+            w = np.exp(u2 * (neg_half / sw2)[:, None])[None]  # (1, K, n): both axes
+        elif w is None:
             d = u - c[:, :, None]
-            w = np.exp(d * d * (neg_half / sw2)[:, :, None])  # (2, K, n): column and row weights
-        # Separable weight: the column profile weighted by the row weights and vice
-        # versa, as stacked vector-matrix products (one matmul for all windows;
-        # cheaper here than einsum, and than building transposed windows).
-        np.multiply(np.matmul(w[-1][:, None, :], g)[:, 0, :], w[0], out=prof[0])
-        np.multiply(np.matmul(g, w[0][:, :, None])[:, :, 0], w[-1], out=prof[1])
-        total, first, second = np.dot(prof, basis).transpose(2, 0, 1)  # (2, K) each
+            d *= d
+            d *= (neg_half / sw2)[:, None]
+            w = np.exp(d, out=d)  # (2, K, n): column and row weights
+        # Separable weight: the x profile is the column sums weighted by the row
+        # weights (a product with the transposed window) and the y profile the
+        # row sums weighted by the column weights: one stacked matrix-vector
+        # product, then one matrix product gives every moment of every profile.
+        prof = np.matmul(pair, w[::-1, :, :, None])[..., 0]
+        prof *= w
+        total, first, second = np.dot(basis_t, prof.reshape(-1, n).T).reshape(3, 2, k)
         m = first / total
-        if fixed:
-            s2 = sw2
-        else:
+        if i == 0 and not fixed:
             p2 = second / total - m * m
-            p2 = (p2 + p2[::-1]) * half_  # the mean of both axes, in both rows
-            p2 = np.minimum(np.maximum(p2, p2_min), p2_frac * sw2)
+            p2 = (p2[0] + p2[1]) * half_  # the mean of both axes
+            # Kept below sw^2 (a wider profile than the weight: no spot). No floor:
+            # any p^2 under 0.05 gives an s^2 under the floor s2_min (sw^2 >= 0.36).
+            p2 = np.minimum(p2, p2_frac * sw2)
             s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), s2_min), s2_max)
-        step = (one + s2 / sw2) * (m if c is None else m - c)
-        c = np.minimum(np.maximum(step if c is None else c + step, lo), hi)
-        sw2 = s2
+            step = (one + s2 / sw2) * (m if c is None else m - c)
+            c = step if c is None else c + step
+            sw2 = s2
+        else:
+            c = m + m if c is None else m + m - c
+        c = np.minimum(np.maximum(c, lo), hi)
+        w = None
     return (c if shift is None else c + shift), np.minimum.reduce(total, axis=0) > 0
 
 
@@ -634,7 +642,7 @@ class SpotDetector:
         self._wake = np.empty_like(_WAKE)
         self._flood_warned = False
         self._roi_key: tuple[int, int] | None = None
-        self._roi: tuple[int, int, np.ndarray, np.ndarray] = (0, 0, np.zeros(2), np.zeros((2, 1)))
+        self._roi: tuple = ()
         self.last_full_frame = False
 
     def reset(self) -> None:
@@ -740,10 +748,14 @@ class SpotDetector:
             )
         label = cluster_points(x, y, p.cluster_window)
         area = np.bincount(label)  # 0 for unused labels
-        # Brightest pixel of each cluster in one pass: max of (value, index) packed in an int64.
-        best = np.zeros(area.size, np.int64)
-        np.maximum.at(best, label, (val.astype(np.int64) << 22) | np.arange(x.size))
-        first = best & ((1 << 22) - 1)
+        # Brightest pixel of each cluster in one pass: max of (value, -index) packed
+        # in an int64, so that of equal values the first in raster order wins, as
+        # in the ROI search's argmax (the same peak, so the same centroid).
+        # (A label no pixel has keeps `last`, so names pixel 0: its area is 0, never a candidate.)
+        last = (1 << 22) - 1
+        best = np.full(area.size, last, np.int64)
+        np.maximum.at(best, label, (val.astype(np.int64) << 22) | (last - np.arange(x.size)))
+        first = last - (best & last)
         peak_xy = xy[first].T.astype(np.int64)  # (2, clusters): each one's brightest pixel
         ok = (area >= p.min_area) & (area <= p.max_area)
         cand_level = None
@@ -774,17 +786,28 @@ class SpotDetector:
 
     # ------------------------------------------------------------------ ROI
 
-    def _roi_constants(self, h: int, w: int) -> tuple[int, int, np.ndarray, np.ndarray]:
-        """Search half-size r, square side, and the bounds of predictions and squares (cached per frame size)."""
+    def _roi_constants(self, h: int, w: int) -> tuple:
+        """Constants of ROI mode for a frame size (cached): see :meth:`_detect_roi`.
+
+        Search half-size r and square side ns; bounds of the predictions and of
+        the corners; the flat-index strides (1, w); and per place ``a`` of the
+        brightest pixel in a search square (row-major, 0..ns^2-1), the flat
+        offset of its centroid window from the square's corner and its (x, y)
+        from that corner: looked up instead of a division and four updates.
+        """
         if self._roi_key != (h, w):
             half = self.params.window
             r = max(min(self.params.roi_radius, (min(h, w) - 1) // 2 - half), 0)
             ns = 2 * r + 1
+            iy, ix = np.divmod(np.arange(ns * ns), ns)
             self._roi = (
                 r,
                 ns,
                 np.array([w - 0.5, h - 0.5]),
                 np.array([[w - 2 * half - ns], [h - 2 * half - ns]]),
+                np.array([1, w]),
+                iy * w + ix,
+                np.stack([ix, iy]) + half,
             )
             self._roi_key = (h, w)
         return self._roi
@@ -799,7 +822,7 @@ class SpotDetector:
         bg = self.background
         assert bg is not None
         h, w = img.shape
-        r, ns, pred_max, corner_max = self._roi_constants(h, w)
+        r, ns, pred_max, corner_max, strides, peak_offset, peak_xy = self._roi_constants(h, w)
         # NaN predictions compare False: dropped with those outside the frame.
         inside = (pred >= -0.5) & (pred < pred_max)
         if np.count_nonzero(inside) < inside.size:
@@ -820,15 +843,13 @@ class SpotDetector:
         corner = np.minimum(
             np.maximum(np.rint(pred.T).astype(np.int64) - (r + half), 0), corner_max
         )
-        top = corner[1] * w + corner[0]
+        top = np.dot(strides, corner)
         search = _patches(img, ns)[top + half * (w + 1)].reshape(k, -1)  # (K, ns^2)
-        iy, ix = np.divmod(search.argmax(axis=1), ns)
-        corner[0] += ix
-        corner[1] += iy
-        top = corner[1] * w + corner[0]  # of the centroid windows, one per peak
+        at = search.argmax(axis=1)  # first in raster order among equals, as in full frame
+        top += peak_offset.take(at)  # of the centroid windows, one per peak
         win = _patches(img, 2 * half + 1)[top]  # centred on the peaks
         peak = win[:, half, half]
-        pos = corner + half  # (2, K): the peaks
+        pos = corner + peak_xy.take(at, axis=1)  # (2, K): the peaks
         level = bg.at_pixels(pos[0], pos[1], (h, w))
         thr = (
             np.full(k, float(p.threshold))
@@ -892,7 +913,11 @@ class SpotDetector:
         half = p.window
         k = win.shape[0]
         local = _border_background(win, bg.at_points(pos) if level is None else level, bg.sigma)
-        g = win.astype(np.float64)  # then subtract: faster than a mixed-type subtraction
+        gaussian = p.centroid == "gaussian"
+        # The Gaussian centroid reads the windows transposed too (see _gaussian_centroid).
+        pair = np.empty((2 if gaussian else 1,) + win.shape)
+        g = pair[-1]
+        g[...] = win  # in float64, then subtract: faster than a mixed-type subtraction
         # On (K, n*n) views: one long inner loop per window instead of n short ones.
         g2 = g.reshape(k, -1)
         g2 -= local[:, None]
@@ -904,12 +929,13 @@ class SpotDetector:
             peak_raw = win[np.arange(k), cy, cx]
             peak = g[np.arange(k), cy, cx]
         ok = peak_raw > p.threshold if p.threshold > 0 else peak >= p.peak_sigma * bg.sigma
-        if p.centroid == "gaussian":
+        if gaussian:
             # Start the weight width at the spot's (see _HALF_MAX_AREA).
             n_half = np.add.reduce(
                 (g2 > 0.5 * peak[:, None]).view(np.uint8), axis=1, dtype=np.uint16
             )
-            off, good = _gaussian_centroid(g, shift, p.psf_sigma, n_half=n_half)
+            pair[0] = g.transpose(0, 2, 1)
+            off, good = _gaussian_centroid(pair, shift, p.psf_sigma, n_half=n_half)
         else:
             u = _window_constants(2 * half + 1)[0]
             ox = np.broadcast_to(u, (k, u.size)) if shift is None else u + shift[0][:, None]

@@ -733,7 +733,10 @@ class CameraBank:
     :class:`Camera` run once over all of them (the same arithmetic in the same
     order: bearings are those of the per-camera methods bit for bit, projections
     to rounding, as the world-to-camera rotation is summed per row); fisheye
-    cameras go through their own :class:`Camera` methods, one call each.
+    cameras go through their own :class:`Camera` methods, one call each. A bank of
+    distortion-free pinhole cameras (``linear``) also projects through
+    :class:`PinholeProjector` and computes rays from ``R K^-1``: the same results
+    to rounding in a few calls.
 
     ``cam`` arguments index the ``cameras`` list the bank was built from.
     """

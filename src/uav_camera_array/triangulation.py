@@ -3,7 +3,11 @@
 Input is a flat list of sightings (``point[i]`` seen by ``camera[i]`` at raw pixel
 ``uv[i]``), so one call solves many points with 2..16 views each. Every step is
 vectorised over all points at once; the only Python loops run over cameras (to
-call each camera model once) and over LM iterations / robust rounds.
+call each camera model once) and over LM iterations / robust rounds. A frame
+set's few points cost the number of NumPy calls rather than their size, so the
+small-batch paths keep that number low: on a rig of distortion-free pinhole
+cameras the LM projects through a projector whose per-sighting constants
+(``K R^T``) are gathered once per solve (camera.PinholeProjector).
 
 1. Initial value: the DLT of Yang et al. 2016 (NIR landing paper, eqs. 8-10),
    written on unit bearings instead of pixels so that distorted and fisheye

@@ -493,8 +493,9 @@ def _symmetric(u: np.ndarray, n: int) -> np.ndarray:
     """(n, 3, 3) symmetric matrices, C order, from the six upper entries in the first
     columns of ``u`` (n, k), in :data:`_UPPER` order."""
     if n <= _SMALL_BATCH:
-        # One gather (C order, as the stores below make it: einsum's sums depend on it).
-        return np.ascontiguousarray(u[:, _SYM]).reshape(n, 3, 3)
+        # One gather (C order, as the stores below make it: einsum's sums depend on it;
+        # take's result is C-contiguous).
+        return u.take(_SYM, axis=1).reshape(n, 3, 3)
     # Many matrices: per-entry stores are faster than the gather and copy.
     H = np.empty((n, 3, 3))
     for m, (i, j) in enumerate(_UPPER):
@@ -857,7 +858,7 @@ class _Problem:
         # outer products sum to the projector I - d d^T, so the view's block of
         # A^T A is [I, -C]^T (I - d d^T) [I, -C] = [[Pp, -Pp C], [-C^T Pp, C^T Pp C]].
         cols = np.empty((10, obs.size))
-        np.subtract(_UEYE, d[_UI] * d[_UJ], out=cols[:6])  # the six entries of Pp
+        np.subtract(_UEYE, d.take(_UI, axis=0) * d.take(_UJ, axis=0), out=cols[:6])  # Pp's six
         dc = np.add.reduce(d * c, axis=0)  # d . C, summed over the rows in order
         np.subtract(c, d * dc, out=cols[6:9])  # rows of Pp C
         np.add.reduce(c * cols[6:9], axis=0, out=cols[9])  # C^T Pp C

@@ -470,6 +470,9 @@ def _border_background(win: np.ndarray, level: np.ndarray, sigma: float) -> np.n
     keep = ring < (level + _CLIP * sigma)[:, None]
     # Integer counts and sums (exact), then one division: the same mean as on
     # float windows, without float casting loops.
+    if np.count_nonzero(keep) == keep.size:
+        # Usually no border pixel is clipped: the plain mean, the same numbers.
+        return np.add.reduce(ring, axis=1, dtype=np.uint32) / ring.shape[1]
     cnt = np.add.reduce(keep.view(np.uint8), axis=1, dtype=np.uint32)
     total = np.add.reduce(ring * keep, axis=1, dtype=np.uint32)
     if np.count_nonzero(cnt) == k:
@@ -921,14 +924,14 @@ class SpotDetector:
         # On (K, n*n) views: one long inner loop per window instead of n short ones.
         g2 = g.reshape(k, -1)
         g2 -= local[:, None]
-        if shift is None:
-            peak_raw = win[:, half, half]
-            peak = g[:, half, half]
-        else:
-            cy, cx = half - shift[1], half - shift[0]
-            peak_raw = win[np.arange(k), cy, cx]
-            peak = g[np.arange(k), cy, cx]
-        ok = peak_raw > p.threshold if p.threshold > 0 else peak >= p.peak_sigma * bg.sigma
+        # Each window's peak pixel: its centre, unless the window was shifted.
+        at = (
+            (slice(None), half, half)
+            if shift is None
+            else (np.arange(k), half - shift[1], half - shift[0])
+        )
+        peak = g[at]
+        ok = win[at] > p.threshold if p.threshold > 0 else peak >= p.peak_sigma * bg.sigma
         if gaussian:
             # Start the weight width at the spot's (see _HALF_MAX_AREA).
             n_half = np.add.reduce(

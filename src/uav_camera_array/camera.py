@@ -771,8 +771,8 @@ class CameraBank:
         K[:, 1, 1], K[:, 1, 2], K[:, 2, 2] = self.fy, self.cy, 1.0
         self.KRt = K @ self.R.transpose(0, 2, 1)
         # Its inverse R K^-1 takes a pixel (u, v, 1) to a world-frame ray (see rays);
-        # only used where ``linear`` (K is then invertible: fx, fy > 0).
-        self.RKinv = self.R @ np.linalg.inv(K)
+        # only used (and formed) where ``linear``.
+        self.RKinv = self.R @ np.linalg.inv(K) if self.linear else None
         # Component-major copies (camera index last) that PinholeProjector gathers from.
         self._KRt_cm = np.ascontiguousarray(self.KRt.transpose(1, 2, 0))  # (3, 3, n)
         self._C_cm = np.ascontiguousarray(self.C.T)  # (3, n)

@@ -84,6 +84,18 @@ def speed(rng: np.random.Generator, n_frames: int, repeat: int) -> None:
     print(
         f"speed: {n_frames} frames 2048x2048 mono8, 1-20 spots (PSF sigma 0.8-3, peak SNR 20-100), recall {recall:.3f}"
     )
+    # ROI mode must give the full-frame search's centroid for the same spot.
+    same = SpotDetector(SpotParams(full_frame_interval=10**6))
+    worst, n_spots = 0.0, 0
+    for f in frames:
+        full, roi = same.detect(f), same.detect(f, preds[id(f)])
+        idx, _ = match(roi.uv, full.uv, 0.5)
+        n_spots += int((idx >= 0).sum())
+        if (idx >= 0).any():
+            worst = max(worst, float(np.abs(roi.uv[idx[idx >= 0]] - full.uv[idx >= 0]).max()))
+    print(
+        f"ROI vs full-frame centroids: {n_spots} spots found by both, max |difference| {worst:.1e} px"
+    )
     default_threads = cv2.getNumThreads()
     settings = [(f"OpenCV default threads ({default_threads})", default_threads)]
     if default_threads != 1:

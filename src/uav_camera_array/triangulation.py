@@ -56,6 +56,8 @@ try:
     from numpy.linalg import _umath_linalg as _LAPACK
 except ImportError:  # (a numpy that moved them: the public wrappers instead)
     _LAPACK = None
+if not (hasattr(_LAPACK, "solve1") and hasattr(_LAPACK, "inv")):
+    _LAPACK = None  # (or renamed them)
 
 from .camera import CameraBank
 from .config import param

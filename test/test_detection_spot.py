@@ -74,6 +74,16 @@ def test_gaussian_centroid_is_exact_on_noiseless_spots(sigma):
     assert np.abs(e).max() < 0.01, np.abs(e).max()
 
 
+def test_gaussian_centroid_with_a_fixed_psf_width():
+    # spot.psf_sigma > 0: every step re-centres a weight of that width, none
+    # measures it; as accurate as the estimated width when it is the spot's.
+    frames, truths = _spot_frames(21, 6, 30, (384, 384), 1.5, 20.0)
+    e, missed, extra = _errors(SpotDetector(SpotParams(psf_sigma=1.5)), frames, truths)
+    assert missed == 0 and extra == 0
+    assert (np.sqrt((e**2).mean(axis=0)) <= 0.05).all()
+    assert (np.abs(e.mean(axis=0)) <= 0.01).all()
+
+
 def test_matched_centroid_beats_paper_and_binary_moment_centroids():
     frames, truths = _spot_frames(2, 6, 30, (384, 384), 1.5, 20.0)
     rms = {}

@@ -9,7 +9,7 @@ The association runs as the associator node and the offline commands run it
 (``AssociatorStage`` with the tracker's predictions): once with the full search
 over every seeding camera pair on every frame set (``full_search_period: 0``)
 and once with the shipped schedule (the full search every
-``full_search_period`` s -- every fifth 90 Hz frame set -- while every
+``full_search_period`` s -- every ninth 90 Hz frame set -- while every
 confirmed track is found, the groups grown from the predictions between). Besides the mean, the 99th
 percentile of the per-frame-set time shows what a frame set with the full
 search costs.

@@ -29,4 +29,4 @@ associator:
     # Tracked UAVs are found from their predictions; the search over every camera pair (new
     # UAVs) runs every full_search_period s, and at once when a prediction finds nothing,
     # while a new UAV is being confirmed and when nothing is tracked.
-    full_search_period: 0.05        # s (in stamps); 0 = search every frame set
+    full_search_period: 0.1         # s (in stamps); 0 = search every frame set

@@ -142,7 +142,7 @@ class AssociationParams:
         min=1,
     )
     full_search_period: float = param(
-        0.05,
+        0.1,
         "while every confirmed track is found, search the whole frame set (every camera pair) "
         "only this often (s, in stamps) and grow the groups from the predictions between "
         "(0: every frame set); the search also runs at once when a prediction finds no group "
@@ -989,7 +989,7 @@ class AssociatorStage:
     every ``full_search_period`` seconds to find UAVs no track follows yet, as
     the spot detector searches ROI windows between full frames (the period, not
     a count of frame sets, bounds how late a new UAV is found: a 90 Hz rig
-    searches every fifth frame set by default, a 20 Hz one every set). The full
+    searches every ninth frame set by default, a 10 Hz one every set). The full
     search runs at once when a prediction finds no group, or one with fewer
     views than an unpredicted group needs (so a manoeuvre that leaves the
     prediction's gate costs no sighting), on every frame set while

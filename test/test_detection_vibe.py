@@ -252,3 +252,29 @@ def test_initialisation_picks_each_neighbour_uniformly_and_independently_per_sam
     assert np.abs(share - 1 / 9).max() < tol
     # Two samples of a pixel pick the same neighbour as often as independent draws do.
     assert abs((cell[:-1] == cell[1:]).mean() - 1 / 9) < tol
+
+
+def test_a_small_region_is_initialised_from_its_neighbours_uniformly_too():
+    # The ghost-healing path: regions this small draw every pick directly.
+    from uav_camera_array.detection.vibe import _DIRECT_INIT_PIXELS, _init_samples
+
+    h, w = 24, 30
+    assert h * w <= _DIRECT_INIT_PIXELS
+    yy, xx = np.indices((h, w))
+    img = (100 + (7 * xx + 3 * yy) % 16).astype(np.uint8)  # (see the test above)
+    n = 400
+    model = _init_samples(img, n, np.random.default_rng(3))
+    assert model.shape == (n, h, w) and model.dtype == np.uint8
+    inner = model[:, 1:-1, 1:-1].astype(np.int64) - img[1:-1, 1:-1]
+    code = {
+        (7 * dx + 3 * dy) % 16: 3 * (dy + 1) + (dx + 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+    }
+    lookup = np.full(16, -1)
+    lookup[list(code)] = list(code.values())
+    cell = lookup[inner % 16]
+    assert (cell >= 0).all()
+    tol = 5 * np.sqrt(1 / 9 * 8 / 9 / cell.size)
+    share = np.bincount(cell.ravel(), minlength=9) / cell.size
+    assert np.abs(share - 1 / 9).max() < tol
+    # Independent draws: two samples of a pixel agree as often as chance says.
+    assert abs((cell[:-1] == cell[1:]).mean() - 1 / 9) < 5 * np.sqrt(1 / 9 * 8 / 9 / cell[1:].size)

@@ -48,6 +48,10 @@ _SPARSE_FRACTION = 1 / 32
 # The update table exceeds the frame by this many rows and columns: its
 # (pad + 1)^2 offsets are the distinct update patterns.
 _TABLE_PAD = 64
+# Regions up to this many pixels (the ghosts healed in _ghosts) draw each pick
+# directly: the table's fixed size and 8 masked copies per sample would cost
+# more than the region (a 20x20 crop: ~0.36 ms against ~0.07 ms; even at ~35x35).
+_DIRECT_INIT_PIXELS = 32 * 32
 _NEIGHBOURS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])
 
 
@@ -445,10 +449,16 @@ def _init_samples(img: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarr
     than the image, read at a distinct random offset for each sample: a pixel's
     N picks are N different entries of an i.i.d. table, hence independent and
     uniform, for one table's draws instead of N images' worth; each neighbour
-    is then one masked copy per sample (1080p: 1.2 s -> tens of ms).
+    is then one masked copy per sample (1080p: 1.2 s -> tens of ms). Small
+    regions draw one pick per sample and pixel and gather them at once.
     """
     h, w = img.shape
     padded = cv2.copyMakeBorder(img, 1, 1, 1, 1, cv2.BORDER_REFLECT_101)
+    if h * w <= _DIRECT_INIT_PIXELS:
+        # pick = 3 (dy + 1) + (dx + 1): row y + dy of the frame is row y + dy + 1 of
+        # the padded one.
+        dy, dx = np.divmod(rng.integers(0, 9, (n, h, w), dtype=np.uint8), np.uint8(3))
+        return padded[np.arange(h)[:, None] + dy, np.arange(w) + dx]
     pick = rng.integers(0, 9, (h + _TABLE_PAD, w + _TABLE_PAD), dtype=np.uint8)
     oy, ox = np.divmod(rng.choice((_TABLE_PAD + 1) ** 2, n, replace=False), _TABLE_PAD + 1)
     shifts = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]

@@ -383,6 +383,10 @@ def interpolate_frames(
 # --------------------------------------------------------------------------- association
 
 
+# The pair seeds of a frame set associated without the search: none.
+_NO_SEEDS = (np.zeros((0, 4), np.int64), np.zeros((0, 3)))
+
+
 @dataclass
 class AssociationStats:
     """Counts of the last :meth:`Associator.associate` call (for diagnostics and reports)."""
@@ -975,9 +979,6 @@ def _hungarian_by_pair(
 
 
 # --------------------------------------------------------------------------- stage
-
-
-_NO_SEEDS = (np.zeros((0, 4), np.int64), np.zeros((0, 3)))
 
 
 class AssociatorStage:

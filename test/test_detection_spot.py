@@ -454,3 +454,25 @@ def test_results_do_not_depend_on_the_opencv_thread_count():
     for a, b in zip(found[1], found[2]):
         assert len(a) == 12
         assert np.array_equal(a.uv, b.uv) and np.array_equal(a.intensity, b.intensity)
+
+
+def test_foreground_listed_through_the_folded_frame_equals_the_direct_pass():
+    # The full-frame search lists pixels above the level from a four-way fold of
+    # the frame; the list (positions, order, dtypes, values) must be the direct
+    # threshold pass's, for heights that fold and ones that do not, for mono8
+    # and mono16, and for nothing, a few and most pixels above the level.
+    rng = np.random.default_rng(20)
+    det = SpotDetector()
+    for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
+        for shape in ((64, 80), (120, 97), (66, 80), (3, 50)):
+            img = (rng.integers(0, 50, shape) ** 1.5).astype(dtype)
+            img[rng.integers(0, shape[0], 5), rng.integers(0, shape[1], 5)] = top - 1
+            for t in (0, 300, 340, top - 2, top - 1):
+                folded = det._above(img, t, top)
+                direct = det._above_direct(img, t, top)
+                if direct is None:
+                    assert folded is None
+                    continue
+                assert folded is not None
+                for a, b in zip(folded, direct):
+                    assert a.dtype == b.dtype and np.array_equal(a, b)

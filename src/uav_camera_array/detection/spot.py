@@ -633,6 +633,17 @@ def _threshold_centroid(
     return (w.sum(axis=1) * ux).sum(axis=1) / total, (w.sum(axis=2) * uy).sum(axis=1) / total
 
 
+def _list_foreground(binary: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Nonzero pixels of ``binary`` in raster order: (N, 2) int32 x, y and their ``values``; None if none."""
+    nz = cv2.findNonZero(binary)
+    if nz is None:
+        return None
+    xy = nz.reshape(-1, 2)
+    # Flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in
+    # one product of the (N, 2) list).
+    return xy, values.reshape(-1).take(np.dot(xy, np.array([1, binary.shape[1]], np.int64)))
+
+
 class SpotDetector:
     """Bright-spot detector for IR marker frames (mono8 / mono16). One per camera."""
 
@@ -641,7 +652,7 @@ class SpotDetector:
         self.frames = FrameSanitizer(name)
         self.background: Background | None = None
         self._since_full = 0
-        self._binary: np.ndarray | None = None
+        self._buffers: list[np.ndarray | None] = [None, None, None]
         self._wake = np.empty_like(_WAKE)
         self._flood_warned = False
         self._roi_key: tuple[int, int] | None = None
@@ -708,40 +719,18 @@ class SpotDetector:
             level = float(tile_thr.min())
         if level >= top:
             return Detections.empty()
-        # The output buffer is reused: a fresh 4 MB array per frame costs page faults.
-        if (
-            self._binary is None
-            or self._binary.shape != img.shape
-            or self._binary.dtype != img.dtype
-        ):
-            self._binary = np.empty_like(img)
         if tile_thr is not None and tile_thr.max() - level > bg.sigma:
             # A background gradient (sky glow, vignetting): compare with a per-pixel
             # level instead of one; pixels are integers, so > T is > floor(T).
             thr = np.floor(bg.threshold_map(img.shape, p.threshold_sigma))
             np.minimum(thr, top, out=thr)
-            binary = cv2.compare(img, thr.astype(img.dtype), cv2.CMP_GT)
-            values = img
+            listed = _list_foreground(cv2.compare(img, thr.astype(img.dtype), cv2.CMP_GT), img)
         else:
-            # The one full-resolution pass: strictly above an integer level. The
-            # pixels above keep their values (the level is >= 0, so they are the
-            # nonzero ones): their values are then read from this just-listed
-            # buffer, not from the frame, most of which the pass has pushed out
-            # of the cache.
-            _, binary = cv2.threshold(
-                img, int(np.floor(level)), top, cv2.THRESH_TOZERO, dst=self._binary
-            )
-            values = binary
-        nz = cv2.findNonZero(binary)
-        if nz is None:
+            listed = self._above(img, int(np.floor(level)), top)
+        if listed is None:
             return Detections.empty()
-        xy = nz.reshape(-1, 2)
+        xy, val = listed
         x, y = xy[:, 0], xy[:, 1]
-        # Flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in
-        # one product of the (N, 2) list).
-        val = values.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
-        if x.size == 0:
-            return Detections.empty()
         if x.size > 0.25 * img.size and not self._flood_warned:
             self._flood_warned = True
             log.warning(
@@ -786,6 +775,66 @@ class SpotDetector:
         # idx is a subset of cand (both ascending): its levels are looked up, not recomputed.
         level = None if cand_level is None else cand_level[np.searchsorted(cand, idx)]
         return self._refine(img, peak_xy[:, idx], area[idx].astype(np.float64), bg, level)
+
+    def _buffer(self, slot: int, shape: tuple[int, int], dtype: np.dtype) -> np.ndarray:
+        """A reused output buffer (a fresh multi-MB array per frame costs page faults)."""
+        buf = self._buffers[slot]
+        if buf is None or buf.shape != shape or buf.dtype != dtype:
+            buf = self._buffers[slot] = np.empty(shape, dtype)
+        return buf
+
+    def _above(self, img: np.ndarray, t: int, top: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pixels strictly above the integer level ``t``, as :func:`_list_foreground` lists them.
+
+        The frame is first folded in four: the per-pixel maximum of its top and
+        bottom halves, then of that one's halves (two of OpenCV's
+        multi-threaded passes, the first reading the frame once and writing
+        half of it). Only the quarter-height fold is thresholded and scanned;
+        each pixel above the level there stands for one or more of four frame
+        pixels (rows y, y + h/4, y + h/2, y + 3h/4), which are then read and
+        tested themselves. That replaces a threshold pass writing the whole
+        frame and a single-threaded scan reading it again (2.4x less time on
+        2048x2048 mono8 at 2 threads), and lists the same pixels in the same
+        raster order: the bands are concatenated in order, each in raster
+        order. Frames whose height is not a multiple of four, or whose fold is
+        densely above the level (a flooded frame, where the four-way re-test
+        would cost more than it saves), take the direct pass.
+        """
+        h, w = img.shape
+        q = h // 4
+        if h != 4 * q:
+            return self._above_direct(img, t, top)
+        half = self._buffer(1, (2 * q, w), img.dtype)
+        fold = self._buffer(2, (q, w), img.dtype)
+        cv2.max(img[: 2 * q], img[2 * q :], dst=half)
+        cv2.max(half[:q], half[q:], dst=fold)
+        cv2.threshold(fold, t, top, cv2.THRESH_BINARY, dst=fold)
+        nz = cv2.findNonZero(fold)
+        if nz is None:
+            return None
+        if nz.shape[0] > fold.size // 64:
+            return self._above_direct(img, t, top)
+        nz = nz.reshape(-1, 2)
+        at = np.dot(nz, np.array([1, w], np.int64))
+        idx = (at + np.array([[0], [q * w], [2 * q * w], [3 * q * w]])).ravel()
+        val = img.reshape(-1).take(idx)
+        keep = val > t
+        idx, val = idx[keep], val[keep]
+        xy = np.empty((idx.size, 2), np.int32)
+        np.divmod(idx, w, out=(xy[:, 1], xy[:, 0]), casting="unsafe")
+        return xy, val
+
+    def _above_direct(
+        self, img: np.ndarray, t: int, top: int
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`_above` by one full-resolution threshold pass and a scan of its output."""
+        # The pixels above keep their values (the level is >= 0, so they are the
+        # nonzero ones): their values are then read from this just-listed
+        # buffer, not from the frame, most of which the pass has pushed out of
+        # the cache.
+        binary = self._buffer(0, img.shape, img.dtype)
+        cv2.threshold(img, t, top, cv2.THRESH_TOZERO, dst=binary)
+        return _list_foreground(binary, binary)
 
     # ------------------------------------------------------------------ ROI
 

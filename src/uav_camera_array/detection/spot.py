@@ -633,7 +633,9 @@ def _threshold_centroid(
     return (w.sum(axis=1) * ux).sum(axis=1) / total, (w.sum(axis=2) * uy).sum(axis=1) / total
 
 
-def _list_foreground(binary: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def _list_foreground(
+    binary: np.ndarray, values: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
     """Nonzero pixels of ``binary`` in raster order: (N, 2) int32 x, y and their ``values``; None if none."""
     nz = cv2.findNonZero(binary)
     if nz is None:

@@ -798,13 +798,14 @@ class SpotDetector:
         frame and a single-threaded scan reading it again (2.4x less time on
         2048x2048 mono8 at 2 threads), and lists the same pixels in the same
         raster order: the bands are concatenated in order, each in raster
-        order. Frames whose height is not a multiple of four, or whose fold is
+        order. Frames whose height is not a multiple of four (or of 2^31 pixels
+        and more: the flat indices are int32), or whose fold is
         densely above the level (a flooded frame, where the four-way re-test
         would cost more than it saves), take the direct pass.
         """
         h, w = img.shape
         q = h // 4
-        if h != 4 * q:
+        if h != 4 * q or img.size >= 2**31:
             return self._above_direct(img, t, top)
         half = self._buffer(1, (2 * q, w), img.dtype)
         fold = self._buffer(2, (q, w), img.dtype)
@@ -816,15 +817,18 @@ class SpotDetector:
             return None
         if nz.shape[0] > fold.size // 64:
             return self._above_direct(img, t, top)
+        # Flat indices in int32 (as findNonZero's own coordinates: the fold is
+        # taken only below 2^31 pixels), whose arithmetic costs half of int64's.
         nz = nz.reshape(-1, 2)
-        at = np.dot(nz, np.array([1, w], np.int64))
-        idx = (at + np.array([[0], [q * w], [2 * q * w], [3 * q * w]])).ravel()
+        at = nz[:, 1] * np.int32(w)
+        at += nz[:, 0]
+        idx = (at + np.array([[0], [q * w], [2 * q * w], [3 * q * w]], np.int32)).ravel()
         val = img.reshape(-1).take(idx)
         keep = val > t
-        idx, val = idx[keep], val[keep]
+        idx = idx[keep]
         xy = np.empty((idx.size, 2), np.int32)
-        np.divmod(idx, w, out=(xy[:, 1], xy[:, 0]), casting="unsafe")
-        return xy, val
+        np.divmod(idx, np.int32(w), out=(xy[:, 1], xy[:, 0]))
+        return xy, val[keep]
 
     def _above_direct(
         self, img: np.ndarray, t: int, top: int

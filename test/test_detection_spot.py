@@ -438,8 +438,8 @@ def test_elongation_of_a_subset_of_clusters_equals_that_of_all():
 
 
 def test_results_do_not_depend_on_the_opencv_thread_count():
-    # With more than one OpenCV thread the full-frame search first wakes the
-    # thread pool; the detections are the same as with one thread.
+    # OpenCV's passes over the frame split it among its threads; the
+    # detections are the same with one thread as with two.
     cv2 = pytest.importorskip("cv2")
     frames, _ = _spot_frames(19, 2, 12, (600, 700), 1.5, 25.0, 20.0, 2.0, np.uint8)
     before = cv2.getNumThreads()

@@ -136,11 +136,6 @@ class SpotParams:
             )
 
 
-# Two of OpenCV's threshold stripes (one per 64 Kpx): thresholding it wakes the
-# thread pool ahead of the full-frame pass (SpotDetector._detect_full).
-_WAKE = np.zeros((256, 512), np.uint8)
-_WAKE.setflags(write=False)
-
 _AXIS_TABLES: dict[tuple, tuple[np.ndarray, ...]] = {}
 
 
@@ -655,7 +650,6 @@ class SpotDetector:
         self.background: Background | None = None
         self._since_full = 0
         self._buffers: list[np.ndarray | None] = [None, None, None]
-        self._wake = np.empty_like(_WAKE)
         self._flood_warned = False
         self._roi_key: tuple[int, int] | None = None
         self._roi: tuple = ()
@@ -702,14 +696,6 @@ class SpotDetector:
 
     def _detect_full(self, img: np.ndarray) -> Detections:
         p = self.params
-        if cv2.getNumThreads() > 1:
-            # Wake OpenCV's worker threads before the background estimate, with
-            # a threshold of a small buffer that OpenCV splits in two stripes, so
-            # they are running when the full-frame threshold starts: between
-            # frames they sleep, and one woken by that pass itself joins late,
-            # leaving most of the frame to this thread (measured in this
-            # pipeline on 2 cores: the pass 0.32 -> 0.21 ms, the frame ~5 %).
-            cv2.threshold(_WAKE, 0, 255, cv2.THRESH_BINARY, dst=self._wake)
         bg = estimate_background(img, p.background_tile, p.background_step, p.min_noise)
         self.background = bg
         top = 255 if img.dtype == np.uint8 else 65535

@@ -5,11 +5,13 @@ bright spot on a dark, noisy frame. The detector:
 
 1. estimates the background level per tile and the noise sigma from a sparse
    sample of the frame (a few thousand pixels: the frame itself is read once,
-   by the threshold);
-2. thresholds the frame once at full resolution (fixed level, or adaptive:
-   ``threshold_sigma`` sigma above the local background) and lists the few
-   foreground pixels (``cv2.findNonZero``): everything after that works on a
-   sparse point set, never on the full frame again;
+   by the next step);
+2. lists the few foreground pixels above the threshold (fixed level, or
+   adaptive: ``threshold_sigma`` sigma above the local background): the frame
+   is read once, by a per-pixel maximum folding it to a quarter of its height,
+   which is thresholded and scanned (``cv2.findNonZero``); the four frame
+   pixels behind each hit are then tested themselves. Everything after that
+   works on a sparse point set, never on the full frame again;
 3. clusters foreground pixels closer than the clustering window J into one
    candidate (eq. 4) and drops isolated pixels (the effect a morphological
    opening has on a sparse foreground: hot pixels), clusters outside the area
@@ -781,10 +783,11 @@ class SpotDetector:
         each pixel above the level there stands for one or more of four frame
         pixels (rows y, y + h/4, y + h/2, y + 3h/4), which are then read and
         tested themselves. That replaces a threshold pass writing the whole
-        frame and a single-threaded scan reading it again (2.4x less time on
-        2048x2048 mono8 at 2 threads), and lists the same pixels in the same
-        raster order: the bands are concatenated in order, each in raster
-        order. Frames whose height is not a multiple of four (or of 2^31 pixels
+        frame and a single-threaded scan reading it again (on 2048x2048 mono8
+        at 2 threads, 0.52 -> 0.28 ms alone and 0.48 -> 0.40 ms inside the
+        detector, where the frame is not in the caches), and lists the same
+        pixels in the same raster order: the bands are concatenated in order,
+        each in raster order. Frames whose height is not a multiple of four (or of 2^31 pixels
         and more: the flat indices are int32), or whose fold is
         densely above the level (a flooded frame, where the four-way re-test
         would cost more than it saves), take the direct pass.

@@ -476,3 +476,39 @@ def test_foreground_listed_through_the_folded_frame_equals_the_direct_pass():
                 assert folded is not None
                 for a, b in zip(folded, direct):
                     assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def test_centred_refinement_equals_the_general_path(monkeypatch):
+    # ROI mode and border-free full-frame candidates are refined by a path
+    # without the general one's branches; it must give the same detections,
+    # bit for bit, including windows with a bright border pixel (the clipped
+    # background), spots too faint to keep, and more spots than max_spots.
+    rng = np.random.default_rng(21)
+    calls = []
+    centred = SpotDetector._refine_centred
+    monkeypatch.setattr(
+        SpotDetector, "_refine_centred", lambda self, *a: calls.append(1) or centred(self, *a)
+    )
+    for max_spots in (64, 3):
+        det = SpotDetector(SpotParams(max_spots=max_spots))
+        frames, truths = _spot_frames(22, 3, 12, (300, 400), 1.5, 25.0, 20.0, 2.0, np.uint8)
+        for img, c in zip(frames, truths):
+            det.detect(img)
+            calls.clear()  # the full-frame search's own refinement
+            bg = det.background
+            pos = np.rint(c.T).astype(np.int64)
+            pos = np.concatenate([pos, rng.integers(40, 260, (2, 4))], axis=1)  # noise peaks
+            img = img.copy()
+            img[pos[1, 0] + 8, pos[0, 0] - 3] = 255  # on the first window's border
+            half = det.params.window
+            win = _patches(img, 2 * half + 1)[(pos[1] - half) * img.shape[1] + pos[0] - half]
+            area = np.arange(pos.shape[1], dtype=np.float64) + 5.0
+            level = bg.at_points(pos, img.shape)
+            fast = det._refine_windows(win, None, pos, area.copy(), bg, level)
+            assert calls.pop()  # taken by the centred path
+            general = det._refine_windows(win, None, pos, area.copy(), bg, None)
+            assert not calls
+            assert 0 < len(fast) <= max_spots
+            for name in ("uv", "area", "intensity"):
+                a, b = getattr(fast, name), getattr(general, name)
+                assert a.dtype == b.dtype and np.array_equal(a, b)

@@ -915,7 +915,7 @@ class SpotDetector:
         ).astype(np.float64)
         if k > 1:
             key = top  # one per peak position
-            if np.count_nonzero(key[:, None] == key) > k:
+            if len(set(key.tolist())) < k:
                 # Two predictions on one target: keep the first.
                 order = np.argsort(key, kind="stable")
                 keep = np.ones(k, bool)
@@ -959,6 +959,15 @@ class SpotDetector:
         p = self.params
         half = p.window
         k = win.shape[0]
+        if (
+            shift is None
+            and level is not None
+            and k
+            and p.centroid == "gaussian"
+            and p.psf_sigma <= 0
+            and p.threshold <= 0
+        ):
+            return self._refine_centred(win, pos, area, bg, level)
         local = _border_background(win, bg.at_points(pos) if level is None else level, bg.sigma)
         gaussian = p.centroid == "gaussian"
         # The Gaussian centroid reads the windows transposed too (see _gaussian_centroid).
@@ -1014,6 +1023,75 @@ class SpotDetector:
         # callers), so the unchecked constructor gives what Detections() would.
         if np.count_nonzero(ok) == k and k <= p.max_spots:
             return Detections._trusted(uv, area, flux)
+        idx = np.flatnonzero(ok)
+        if idx.size > p.max_spots:
+            idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]
+        return Detections._trusted(uv[idx], area[idx], flux[idx])
+
+    def _refine_centred(
+        self, win: np.ndarray, pos: np.ndarray, area: np.ndarray, bg: Background, level: np.ndarray
+    ) -> Detections:
+        """:meth:`_refine_windows` of K >= 1 windows centred on their peaks, with the defaults.
+
+        The Gaussian centroid with the width estimated per spot and the
+        adaptive threshold: the same arithmetic in the same order as the
+        general path (:func:`_border_background`, :func:`_gaussian_centroid`'s
+        two steps), so the same numbers, without its per-call branches and
+        calls. ROI mode always lands here, and so does a full-frame search
+        whose candidates are all clear of the frame's border; ROI mode's cost
+        is mostly such per-call overhead, not arithmetic.
+        """
+        p = self.params
+        k, n = win.shape[0], win.shape[1]
+        half = n // 2
+        sigma = bg.sigma
+        u, _, basis_t, lo, hi, s2_max, sw2_table, w_table = _centroid_setup(n)
+        p2_frac, s2_min, half_, one, neg_half = _CENTROID_CONSTANTS
+        local = _border_background(win, level, sigma)
+        pair = np.empty((2,) + win.shape)
+        g = pair[1]
+        g[...] = win
+        g2 = g.reshape(k, -1)
+        g2 -= local[:, None]
+        peak = g[:, half, half]
+        n_half = np.add.reduce((g2 > 0.5 * peak[:, None]).view(np.uint8), axis=1, dtype=np.uint16)
+        pair[0] = g.transpose(0, 2, 1)
+        # First step: the tabulated weight of the spot's width on the peak,
+        # the width from the weighted second moment, and the exact update.
+        sw2 = sw2_table.take(n_half)
+        w = w_table.take(n_half, axis=0)
+        prof = np.matmul(pair, w[:, :, None])[..., 0]
+        prof *= w
+        total, first, second = np.dot(basis_t, prof.reshape(-1, n).T).reshape(3, 2, k)
+        m = first / total
+        p2 = second / total - m * m
+        p2 = (p2[0] + p2[1]) * half_
+        p2 = np.minimum(p2, p2_frac * sw2)
+        s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), s2_min), s2_max)
+        c = np.minimum(np.maximum((one + s2 / sw2) * m, lo), hi)
+        # Second step: re-centred at the measured width, c <- 2 m - c.
+        d = u - c[:, :, None]
+        d *= d
+        d *= (neg_half / s2)[:, None]
+        w = np.exp(d, out=d)
+        prof = np.matmul(pair, w[::-1, :, :, None])[..., 0]
+        prof *= w
+        total, first, _ = np.dot(basis_t, prof.reshape(-1, n).T).reshape(3, 2, k)
+        m = first / total
+        c = np.minimum(np.maximum(m + m - c, lo), hi)
+        flux = np.add.reduce(g2, axis=1)
+        uv = (pos + c).T
+        # Kept: peak_sigma above the background, the weighted sums positive on
+        # both axes, more light than the border (NaN fails every test).
+        t_peak = p.peak_sigma * sigma
+        if (
+            k <= p.max_spots
+            and np.minimum.reduce(peak) >= t_peak
+            and np.minimum.reduce(total, axis=None) > 0
+            and np.minimum.reduce(flux) > 0
+        ):
+            return Detections._trusted(uv, area, flux)
+        ok = (peak >= t_peak) & (np.minimum.reduce(total, axis=0) > 0) & (flux > 0)
         idx = np.flatnonzero(ok)
         if idx.size > p.max_spots:
             idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]

@@ -34,8 +34,8 @@ SHAPE = (2048, 2048)
 BACKGROUND, NOISE = 20.0, 2.0
 
 
-def timed(fns, frames, repeat: int) -> list[float]:
-    """Median over frames of the best-of-``repeat`` wall time of each fn(frame), seconds.
+def timed(fns, frames, repeat: int) -> list[np.ndarray]:
+    """Best-of-``repeat`` wall time of each fn(frame) on each frame, seconds (one array per fn).
 
     Like a camera stream, each function runs over the whole sequence of distinct
     frames in turn (so no frame is still in the CPU caches from its previous
@@ -52,7 +52,13 @@ def timed(fns, frames, repeat: int) -> list[float]:
                 t0 = time.perf_counter()
                 fn(f)
                 best[i, j] = min(best[i, j], time.perf_counter() - t0)
-    return [float(np.median(b)) for b in best]
+    return list(best)
+
+
+def spread(num: np.ndarray, den: np.ndarray) -> str:
+    """p10-p90 over frames of the per-frame ratio num / den (paired by frame)."""
+    lo, hi = np.percentile(num / den, [10, 90])
+    return f"per frame p10-p90 {lo:.1f}-{hi:.1f}"
 
 
 def nir_frames(rng: np.random.Generator, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -123,7 +129,8 @@ def speed_figures(label: str, frames: list[np.ndarray], preds: dict, repeat: int
         return cv2.connectedComponentsWithStats(b, connectivity=8)
 
     det = SpotDetector()
-    t_thr, t_base, t_full = timed([threshold_only, baseline, det._detect_full], frames, repeat)
+    f_thr, f_base, f_full = timed([threshold_only, baseline, det._detect_full], frames, repeat)
+    t_thr, t_base, t_full = (float(np.median(b)) for b in (f_thr, f_base, f_full))
 
     # ROI mode: each frame's full-frame time is measured interleaved with its
     # ROI time; the detector keeps the background model of its last full-frame
@@ -134,7 +141,8 @@ def speed_figures(label: str, frames: list[np.ndarray], preds: dict, repeat: int
         return roi.detect(img, preds[id(img)])
 
     roi.detect(frames[0])
-    t_roi_full, t_roi = timed([roi._detect_full, roi_detect], frames, repeat)
+    f_roi_full, f_roi = timed([roi._detect_full, roi_detect], frames, repeat)
+    t_roi_full, t_roi = float(np.median(f_roi_full)), float(np.median(f_roi))
     assert not roi.last_full_frame
     ratio_roi = t_roi_full / t_roi
     print(f"  [{label}]")
@@ -143,11 +151,13 @@ def speed_figures(label: str, frames: list[np.ndarray], preds: dict, repeat: int
     print(
         f"  spot detector, full frame    {t_full * 1e3:8.3f} ms  = {t_full / t_thr:5.2f}x threshold"
         f" (target <= 5: {verdict(t_full / t_thr <= 5)})"
-        f", {t_base / t_full:5.1f}x faster than CC baseline (target >= 10: {verdict(t_base / t_full >= 10)})"
+        f", {t_base / t_full:5.1f}x faster than CC baseline (target >= 10: {verdict(t_base / t_full >= 10)};"
+        f" {spread(f_base, f_full)})"
     )
     print(
         f"  spot detector, ROI mode      {t_roi * 1e3:8.3f} ms  = {ratio_roi:5.1f}x faster than full frame"
-        f" ({t_roi_full * 1e3:.3f} ms in the same sequence; target >= 10: {verdict(ratio_roi >= 10)})"
+        f" ({t_roi_full * 1e3:.3f} ms in the same sequence; target >= 10: {verdict(ratio_roi >= 10)};"
+        f" {spread(f_roi_full, f_roi)})"
     )
 
 

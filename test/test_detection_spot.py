@@ -457,19 +457,31 @@ def test_results_do_not_depend_on_the_opencv_thread_count():
 
 
 def test_foreground_listed_through_the_folded_frame_equals_the_direct_pass():
-    # The full-frame search lists pixels above the level from a four-way fold of
-    # the frame; the list (positions, order, dtypes, values) must be the direct
-    # threshold pass's, for heights that fold and ones that do not, for mono8
-    # and mono16, and for nothing, a few and most pixels above the level.
+    # The full-frame search lists pixels above the level from an eight-way fold
+    # of the frame; the list (positions, order, dtypes, values) must be the
+    # direct threshold pass's, for heights that fold whole, ones with rows left
+    # over and ones too short to fold, for mono8 and mono16, and for nothing, a
+    # few and most pixels above the level (a flooded fold takes the direct pass).
     rng = np.random.default_rng(20)
     det = SpotDetector()
+    direct_pass = det._above_direct
+    fallbacks = []
+    det._above_direct = lambda *a: fallbacks.append(1) or direct_pass(*a)
     for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
-        for shape in ((64, 80), (120, 97), (66, 80), (3, 50)):
-            img = (rng.integers(0, 50, shape) ** 1.5).astype(dtype)
-            img[rng.integers(0, shape[0], 5), rng.integers(0, shape[1], 5)] = top - 1
-            for t in (0, 300, 340, top - 2, top - 1):
+        for shape in ((256, 320), (264, 200), (263, 200), (97, 600), (7, 40), (3, 50)):
+            img = rng.integers(0, 100, shape).astype(dtype)
+            h, w = shape
+            # Sparse bright pixels anywhere, in the last row (left over by the
+            # fold when h is not a multiple of 8) and down one column, so that
+            # several bands share fold pixels.
+            img[rng.integers(0, h, 30), rng.integers(0, w, 30)] = rng.integers(150, top, 30)
+            img[h - 1, rng.integers(0, w, 3)] = top - 1
+            img[:, w // 2] = np.where(np.arange(h) % 5 == 0, top - 1, 0)
+            for t in (0, 98, 200, top - 2, top - 1):
+                fallbacks.clear()
                 folded = det._above(img, t, top)
-                direct = det._above_direct(img, t, top)
+                assert bool(fallbacks) == (h < 8 or t < 100), (shape, t)
+                direct = direct_pass(img, t, top)
                 if direct is None:
                     assert folded is None
                     continue

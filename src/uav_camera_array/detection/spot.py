@@ -138,6 +138,9 @@ class SpotParams:
             )
 
 
+# The full-frame search folds the frame to 1 / 2^_FOLDS of its height (SpotDetector._above).
+_FOLDS = 3
+
 _AXIS_TABLES: dict[tuple, tuple[np.ndarray, ...]] = {}
 
 
@@ -651,7 +654,7 @@ class SpotDetector:
         self.frames = FrameSanitizer(name)
         self.background: Background | None = None
         self._since_full = 0
-        self._buffers: list[np.ndarray | None] = [None, None, None]
+        self._buffers: list[np.ndarray | None] = [None] * (1 + _FOLDS)
         self._flood_warned = False
         self._roi_key: tuple[int, int] | None = None
         self._roi: tuple = ()
@@ -776,45 +779,50 @@ class SpotDetector:
     def _above(self, img: np.ndarray, t: int, top: int) -> tuple[np.ndarray, np.ndarray] | None:
         """Pixels strictly above the integer level ``t``, as :func:`_list_foreground` lists them.
 
-        The frame is first folded in four: the per-pixel maximum of its top and
-        bottom halves, then of that one's halves (two of OpenCV's
-        multi-threaded passes, the first reading the frame once and writing
-        half of it). Only the quarter-height fold is thresholded and scanned;
-        each pixel above the level there stands for one or more of four frame
-        pixels (rows y, y + h/4, y + h/2, y + 3h/4), which are then read and
-        tested themselves. That replaces a threshold pass writing the whole
-        frame and a single-threaded scan reading it again (on 2048x2048 mono8
-        at 2 threads, 0.52 -> 0.28 ms alone and 0.48 -> 0.40 ms inside the
-        detector, where the frame is not in the caches), and lists the same
-        pixels in the same raster order: the bands are concatenated in order,
-        each in raster order. Frames whose height is not a multiple of four (or of 2^31 pixels
-        and more: the flat indices are int32), or whose fold is
-        densely above the level (a flooded frame, where the four-way re-test
-        would cost more than it saves), take the direct pass.
+        The frame is first folded to an eighth of its height: the per-pixel
+        maximum of its top and bottom halves, then of that one's halves, and
+        once more (OpenCV's multi-threaded passes; the first reads the frame
+        once and writes half of it). Only the fold is compared with the level
+        and scanned (NumPy's compare and ``flatnonzero``, a SIMD pass over
+        256 KB); each pixel above the level there stands for one or more of
+        eight frame pixels (rows y + j h/8), which are then read and tested
+        themselves. The last h mod 8 rows are tested directly. That lists the
+        same pixels in the same raster order as a threshold pass and a scan
+        of the whole frame (the bands are concatenated in order, each in
+        raster order), for much less: on 2048x2048 mono8 at 2 threads, 0.38
+        against 0.44 ms with OpenCV 5.1, where ``findNonZero`` is vectorised,
+        and 0.55 against 1.53 ms with OpenCV 4.10 (Ubuntu 24.04's), where it
+        is not. Frames under eight rows, of 2^31 pixels and more (the flat
+        indices are int32), and ones whose fold is densely above the level (a
+        flooded frame, where the re-test would cost more than it saves) take
+        the direct pass.
         """
         h, w = img.shape
-        q = h // 4
-        if h != 4 * q or img.size >= 2**31:
+        q = h >> _FOLDS
+        if q == 0 or img.size >= 2**31:
             return self._above_direct(img, t, top)
-        half = self._buffer(1, (2 * q, w), img.dtype)
-        fold = self._buffer(2, (q, w), img.dtype)
-        cv2.max(img[: 2 * q], img[2 * q :], dst=half)
-        cv2.max(half[:q], half[q:], dst=fold)
-        cv2.threshold(fold, t, top, cv2.THRESH_BINARY, dst=fold)
-        nz = cv2.findNonZero(fold)
-        if nz is None:
-            return None
-        if nz.shape[0] > fold.size // 64:
+        n = q << _FOLDS
+        fold = img[:n]
+        for i in range(_FOLDS):
+            m = fold.shape[0] // 2
+            out = self._buffer(1 + i, (m, w), img.dtype)
+            cv2.max(fold[:m], fold[m:], dst=out)
+            fold = out
+        hits = np.flatnonzero(fold > t)
+        if hits.size > fold.size // 64:
             return self._above_direct(img, t, top)
-        # Flat indices in int32 (as findNonZero's own coordinates: the fold is
-        # taken only below 2^31 pixels), whose arithmetic costs half of int64's.
-        nz = nz.reshape(-1, 2)
-        at = nz[:, 1] * np.int32(w)
-        at += nz[:, 0]
-        idx = (at + np.array([[0], [q * w], [2 * q * w], [3 * q * w]], np.int32)).ravel()
+        # Flat indices in int32 (the frame is below 2^31 pixels), whose
+        # arithmetic costs half of int64's; band-major, so in raster order.
+        idx = (hits.astype(np.int32) + np.arange(0, n * w, q * w, np.int32)[:, None]).ravel()
+        if n < h:
+            rest = np.flatnonzero(img[n:] > t).astype(np.int32)
+            rest += n * w
+            idx = np.concatenate([idx, rest])
         val = img.reshape(-1).take(idx)
         keep = val > t
         idx = idx[keep]
+        if idx.size == 0:
+            return None
         xy = np.empty((idx.size, 2), np.int32)
         np.divmod(idx, np.int32(w), out=(xy[:, 1], xy[:, 0]))
         return xy, val[keep]

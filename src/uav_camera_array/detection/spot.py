@@ -277,10 +277,14 @@ class Background:
             right *= w_right
             along_x += right
             along_x = along_x.ravel()
-            rows = (shape, along_x, (row // gw) * shape[1], np.array([0, shape[1]]), wt_y)
+            # Each value beside the one a grid row below: a point's two values
+            # in one gather.
+            w = shape[1]
+            pairs = np.stack([along_x[:-w], along_x[w:]], axis=1)
+            rows = (shape, pairs, (row // gw) * w, wt_y)
             object.__setattr__(self, "_rows", rows)
-        _, along_x, row_start, below, wt_y = rows
-        q = along_x.take((row_start.take(y) + x)[:, None] + below)  # (K, 2): above, below
+        _, pairs, row_start, wt_y = rows
+        q = pairs.take(row_start.take(y) + x, axis=0)  # (K, 2): above, below
         return np.add.reduce(q * wt_y.take(y, axis=0), axis=1)
 
     def threshold_map(self, shape: tuple[int, int], k: float) -> np.ndarray:

@@ -8,9 +8,9 @@ bright spot on a dark, noisy frame. The detector:
    by the next step);
 2. lists the few foreground pixels above the threshold (fixed level, or
    adaptive: ``threshold_sigma`` sigma above the local background): the frame
-   is read once, by a per-pixel maximum folding it to a quarter of its height,
-   which is thresholded and scanned (``cv2.findNonZero``); the four frame
-   pixels behind each hit are then tested themselves. Everything after that
+   is read once, by a per-pixel maximum folding it to an eighth of its height,
+   which is compared with the level and scanned; the eight frame pixels
+   behind each hit are then tested themselves. Everything after that
    works on a sparse point set, never on the full frame again;
 3. clusters foreground pixels closer than the clustering window J into one
    candidate (eq. 4) and drops isolated pixels (the effect a morphological

@@ -524,3 +524,19 @@ def test_centred_refinement_equals_the_general_path(monkeypatch):
             for name in ("uv", "area", "intensity"):
                 a, b = getattr(fast, name), getattr(general, name)
                 assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def test_gradient_threshold_compared_as_floats_equals_the_integer_comparison():
+    # With a background gradient the frame is compared with a per-pixel float
+    # threshold map; for integer pixels that is the comparison with the map
+    # floored, clipped to the top value and cast to the frame's dtype.
+    rng = np.random.default_rng(23)
+    for dtype, top, span in ((np.uint8, 255, 300.0), (np.uint16, 65535, 70000.0)):
+        shape = (256, 384)
+        fr = noise_frame(rng, shape, 0.0, 2.0) + np.linspace(0.0, span, shape[1])[None, :]
+        img = quantise(fr, dtype)
+        bg = estimate_background(img, 64, 8)
+        m = bg.threshold_map(img.shape, 4.0)
+        assert 0 <= m.min() < 0.5 * top < top < m.max()  # from near 0 to beyond the top
+        integer = img > np.minimum(np.floor(m), top).astype(dtype)
+        assert np.array_equal(np.greater(img, m), integer)

@@ -637,19 +637,6 @@ def _threshold_centroid(
     return (w.sum(axis=1) * ux).sum(axis=1) / total, (w.sum(axis=2) * uy).sum(axis=1) / total
 
 
-def _list_foreground(
-    binary: np.ndarray, values: np.ndarray
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Nonzero pixels of ``binary`` in raster order: (N, 2) int32 x, y and their ``values``; None if none."""
-    nz = cv2.findNonZero(binary)
-    if nz is None:
-        return None
-    xy = nz.reshape(-1, 2)
-    # Flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in
-    # one product of the (N, 2) list).
-    return xy, values.reshape(-1).take(np.dot(xy, np.array([1, binary.shape[1]], np.int64)))
-
-
 class SpotDetector:
     """Bright-spot detector for IR marker frames (mono8 / mono16). One per camera."""
 
@@ -718,10 +705,17 @@ class SpotDetector:
             return Detections.empty()
         if tile_thr is not None and tile_thr.max() - level > bg.sigma:
             # A background gradient (sky glow, vignetting): compare with a per-pixel
-            # level instead of one; pixels are integers, so > T is > floor(T).
-            thr = np.floor(bg.threshold_map(img.shape, p.threshold_sigma))
-            np.minimum(thr, top, out=thr)
-            listed = _list_foreground(cv2.compare(img, thr.astype(img.dtype), cv2.CMP_GT), img)
+            # level instead of one. NumPy compares the integer pixels with the
+            # float map exactly, in one pass (flooring the map, clipping it and
+            # casting it to the frame's dtype for an integer comparison, the
+            # same answer for every level from 0 to the top, took 2.6x as long);
+            # the 0/1 map is then listed as a frame is, through its fold, and the
+            # values read from the frame.
+            above = np.greater(img, bg.threshold_map(img.shape, p.threshold_sigma))
+            listed = self._above(above.view(np.uint8), 0, 1)
+            if listed is not None:
+                xy = listed[0]
+                listed = xy, img.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
         else:
             listed = self._above(img, int(np.floor(level)), top)
         if listed is None:
@@ -781,7 +775,9 @@ class SpotDetector:
         return buf
 
     def _above(self, img: np.ndarray, t: int, top: int) -> tuple[np.ndarray, np.ndarray] | None:
-        """Pixels strictly above the integer level ``t``, as :func:`_list_foreground` lists them.
+        """Pixels strictly above the integer level ``t`` in raster order: (N, 2) int32 x, y and values.
+
+        None if there are none.
 
         The frame is first folded to an eighth of its height: the per-pixel
         maximum of its top and bottom halves, then of that one's halves, and
@@ -834,14 +830,20 @@ class SpotDetector:
     def _above_direct(
         self, img: np.ndarray, t: int, top: int
     ) -> tuple[np.ndarray, np.ndarray] | None:
-        """:meth:`_above` by one full-resolution threshold pass and a scan of its output."""
+        """:meth:`_above` by one full-resolution threshold pass and a scan of its output (``findNonZero``)."""
         # The pixels above keep their values (the level is >= 0, so they are the
         # nonzero ones): their values are then read from this just-listed
         # buffer, not from the frame, most of which the pass has pushed out of
         # the cache.
         binary = self._buffer(0, img.shape, img.dtype)
         cv2.threshold(img, t, top, cv2.THRESH_TOZERO, dst=binary)
-        return _list_foreground(binary, binary)
+        nz = cv2.findNonZero(binary)
+        if nz is None:
+            return None
+        xy = nz.reshape(-1, 2)
+        # Flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in
+        # one product of the (N, 2) list).
+        return xy, binary.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
 
     # ------------------------------------------------------------------ ROI
 

@@ -645,7 +645,7 @@ class SpotDetector:
         self.frames = FrameSanitizer(name)
         self.background: Background | None = None
         self._since_full = 0
-        self._buffers: list[np.ndarray | None] = [None] * (1 + _FOLDS)
+        self._buffers: dict[tuple[int, np.dtype], np.ndarray] = {}
         self._flood_warned = False
         self._roi_key: tuple[int, int] | None = None
         self._roi: tuple = ()
@@ -768,10 +768,15 @@ class SpotDetector:
         return self._refine(img, peak_xy[:, idx], area[idx].astype(np.float64), bg, level)
 
     def _buffer(self, slot: int, shape: tuple[int, int], dtype: np.dtype) -> np.ndarray:
-        """A reused output buffer (a fresh multi-MB array per frame costs page faults)."""
-        buf = self._buffers[slot]
-        if buf is None or buf.shape != shape or buf.dtype != dtype:
-            buf = self._buffers[slot] = np.empty(shape, dtype)
+        """A reused output buffer (a fresh multi-MB array per frame costs page faults).
+
+        One per slot and dtype: a mono16 stream folds both its frames and, with
+        a background gradient, their uint8 comparison maps.
+        """
+        key = (slot, dtype)
+        buf = self._buffers.get(key)
+        if buf is None or buf.shape != shape:
+            buf = self._buffers[key] = np.empty(shape, dtype)
         return buf
 
     def _above(self, img: np.ndarray, t: int, top: int) -> tuple[np.ndarray, np.ndarray] | None:

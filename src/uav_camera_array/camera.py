@@ -550,40 +550,10 @@ class Camera:
         return xd, yd
 
     def _undistort_pinhole(self, xd: np.ndarray, yd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # Newton on distort(x, y) = (xd, yd) from (xd, yd); unconverged pixels or
-        # solutions past the fold of the distortion polynomial (det J <= 0) are NaN.
-        c = self.intrinsics.radial8
+        c = np.asarray(self.intrinsics.radial8, dtype=np.float64)
         if not np.any(c):
             return xd.copy(), yd.copy()
-        x, y = xd.copy(), yd.copy()
-        # Iterate only the pixels still moving: most converge in 3-4 steps, the edges later.
-        active = np.flatnonzero(np.isfinite(xd) & np.isfinite(yd))
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            for _ in range(_NEWTON_MAX_ITER):
-                if active.size == 0:
-                    break
-                xa, ya = x[active], y[active]
-                fx_, fy_, J = _pinhole_distort(c, xa, ya, True)
-                assert J is not None
-                j00, j01, j11 = J
-                ex, ey = fx_ - xd[active], fy_ - yd[active]
-                det = j00 * j11 - j01 * j01
-                sx = (j11 * ex - j01 * ey) / det
-                sy = (j00 * ey - j01 * ex) / det
-                xa -= sx
-                ya -= sy
-                x[active] = xa
-                y[active] = ya
-                moving = np.abs(sx) + np.abs(sy) > 1e-15 * (1 + np.abs(xa) + np.abs(ya))
-                active = active[moving]
-            fx_, fy_, J = _pinhole_distort(c, x, y, True)
-            assert J is not None
-            err = np.hypot(fx_ - xd, fy_ - yd)
-            det = J[0] * J[2] - J[1] * J[1]
-        bad = ~(err <= 1e-10 * (1 + np.hypot(xd, yd))) | ~(det > 0)
-        x[bad] = np.nan
-        y[bad] = np.nan
-        return x, y
+        return _undistort_pinhole_rows(c, xd, yd, bool(np.any(c[5:])))
 
     def _fisheye_theta(self, theta_d: np.ndarray, clip: bool = False) -> np.ndarray:
         """Invert eq. 1 by Newton: the off-axis angle of a distorted radius theta_d.
@@ -995,15 +965,23 @@ class PinholeProjector:
 def _undistort_pinhole_rows(
     c: np.ndarray, xd: np.ndarray, yd: np.ndarray, rational: bool
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:meth:`Camera._undistort_pinhole` with per-row coefficients ``c`` (8, M)."""
+    """Undistort normalised (xd, yd) of one camera (``c`` (8,)) or one camera per row (``c`` (8, M)).
+
+    Newton on distort(x, y) = (xd, yd) from (xd, yd); unconverged pixels or
+    solutions past the fold of the distortion polynomial (det J <= 0) are NaN.
+    ``rational``: whether any of k4..k6 is non-zero.
+    """
     x, y = xd.copy(), yd.copy()
+    per_row = c.ndim == 2
+    # Iterate only the pixels still moving: most converge in 3-4 steps, the edges later.
     active = np.flatnonzero(np.isfinite(xd) & np.isfinite(yd))
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for _ in range(_NEWTON_MAX_ITER):
             if active.size == 0:
                 break
             xa, ya = x[active], y[active]
-            fx_, fy_, J = _pinhole_distort(c[:, active], xa, ya, True, rational)
+            ca = c[:, active] if per_row else c
+            fx_, fy_, J = _pinhole_distort(ca, xa, ya, True, rational)
             j00, j01, j11 = J
             ex, ey = fx_ - xd[active], fy_ - yd[active]
             det = j00 * j11 - j01 * j01

@@ -229,21 +229,32 @@ def test_update_is_conservative_random_and_propagates_to_one_neighbour():
     assert abs(changed.sum() - expected) < 5 * np.sqrt(expected) + 2 * (h + w)
 
 
-def test_initialisation_picks_each_neighbour_uniformly_and_independently_per_sample():
-    h, w = 200, 300
+def _coded_frame(h: int, w: int) -> np.ndarray:
+    """A frame in which a sample's value names the neighbour it was drawn from.
+
+    7*dx + 3*dy differs mod 16 for the 9 cells of a 3x3 neighbourhood.
+    """
     yy, xx = np.indices((h, w))
-    # 7*dx + 3*dy differs mod 16 for the 9 cells of a 3x3 neighbourhood: a
-    # sample's value names the neighbour it came from.
-    img = (100 + (7 * xx + 3 * yy) % 16).astype(np.uint8)
-    det = VibeDetector(VibeParams(seed=5))
-    det.initialise(img)
-    inner = det.model[:, 1:-1, 1:-1].astype(np.int64) - img[1:-1, 1:-1]
+    return (100 + (7 * xx + 3 * yy) % 16).astype(np.uint8)
+
+
+def _neighbour_cells(model: np.ndarray, img: np.ndarray) -> np.ndarray:
+    """For each sample of the inner pixels of a :func:`_coded_frame`: its neighbour, 0..8 (-1: none)."""
+    inner = model[:, 1:-1, 1:-1].astype(np.int64) - img[1:-1, 1:-1]
     code = {
         (7 * dx + 3 * dy) % 16: 3 * (dy + 1) + (dx + 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
     }
     lookup = np.full(16, -1)
     lookup[list(code)] = list(code.values())
-    cell = lookup[inner % 16]
+    return lookup[inner % 16]
+
+
+def test_initialisation_picks_each_neighbour_uniformly_and_independently_per_sample():
+    h, w = 200, 300
+    img = _coded_frame(h, w)
+    det = VibeDetector(VibeParams(seed=5))
+    det.initialise(img)
+    cell = _neighbour_cells(det.model, img)
     assert (cell >= 0).all()
     # The samples read shifted windows of one table of picks: independent per
     # pixel, but the frame's counts rest on about one image's worth of draws.
@@ -260,18 +271,11 @@ def test_a_small_region_is_initialised_from_its_neighbours_uniformly_too():
 
     h, w = 24, 30
     assert h * w <= _DIRECT_INIT_PIXELS
-    yy, xx = np.indices((h, w))
-    img = (100 + (7 * xx + 3 * yy) % 16).astype(np.uint8)  # (see the test above)
+    img = _coded_frame(h, w)
     n = 400
     model = _init_samples(img, n, np.random.default_rng(3))
     assert model.shape == (n, h, w) and model.dtype == np.uint8
-    inner = model[:, 1:-1, 1:-1].astype(np.int64) - img[1:-1, 1:-1]
-    code = {
-        (7 * dx + 3 * dy) % 16: 3 * (dy + 1) + (dx + 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)
-    }
-    lookup = np.full(16, -1)
-    lookup[list(code)] = list(code.values())
-    cell = lookup[inner % 16]
+    cell = _neighbour_cells(model, img)
     assert (cell >= 0).all()
     tol = 5 * np.sqrt(1 / 9 * 8 / 9 / cell.size)
     share = np.bincount(cell.ravel(), minlength=9) / cell.size

@@ -257,7 +257,8 @@ class Background:
 
         The x step of the interpolation depends only on the column, so it is
         done once per background and frame size for every column of every grid
-        row (a few rows of w values); a point then needs two gathers and the y
+        row (a few rows of w values, each value stored beside the one a grid
+        row below); a point then needs one gather of its two values and the y
         step instead of four gathers and both steps (the ROI path, a handful of
         points per frame, where each call costs more than its arithmetic).
         Positions must be pixels of the frame (0 <= x < w, 0 <= y < h).
@@ -277,8 +278,6 @@ class Background:
             right *= w_right
             along_x += right
             along_x = along_x.ravel()
-            # Each value beside the one a grid row below: a point's two values
-            # in one gather.
             w = shape[1]
             pairs = np.stack([along_x[:-w], along_x[w:]], axis=1)
             rows = (shape, pairs, (row // gw) * w, wt_y)
@@ -637,6 +636,15 @@ def _threshold_centroid(
     return (w.sum(axis=1) * ux).sum(axis=1) / total, (w.sum(axis=2) * uy).sum(axis=1) / total
 
 
+def _pixels_at(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """The values of a C-contiguous ``image`` at integer pixels ``xy`` (N, 2) x, y.
+
+    A flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in one
+    product of the (N, 2) list).
+    """
+    return image.reshape(-1).take(np.dot(xy, np.array([1, image.shape[1]], np.int64)))
+
+
 class SpotDetector:
     """Bright-spot detector for IR marker frames (mono8 / mono16). One per camera."""
 
@@ -715,7 +723,7 @@ class SpotDetector:
             listed = self._above(above.view(np.uint8), 0, 1)
             if listed is not None:
                 xy = listed[0]
-                listed = xy, img.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
+                listed = xy, _pixels_at(img, xy)
         else:
             listed = self._above(img, int(np.floor(level)), top)
         if listed is None:
@@ -846,9 +854,7 @@ class SpotDetector:
         if nz is None:
             return None
         xy = nz.reshape(-1, 2)
-        # Flat gather: cheaper than 2-D fancy indexing (flat indices x + w y in
-        # one product of the (N, 2) list).
-        return xy, binary.reshape(-1).take(np.dot(xy, np.array([1, img.shape[1]], np.int64)))
+        return xy, _pixels_at(binary, xy)
 
     # ------------------------------------------------------------------ ROI
 

@@ -13,6 +13,7 @@ from render_helpers import add_spots, match, noise_frame, quantise, random_centr
 
 from uav_camera_array.detection import DetectionError, SpotDetector, SpotParams, make_detector
 from uav_camera_array.detection.spot import (
+    _FOLDS,
     Background,
     _elongation,
     _patches,
@@ -457,18 +458,23 @@ def test_results_do_not_depend_on_the_opencv_thread_count():
 
 
 def test_foreground_listed_through_the_folded_frame_equals_the_direct_pass():
-    # The full-frame search lists pixels above the level from an eight-way fold
-    # of the frame; the list (positions, order, dtypes, values) must be the
-    # direct threshold pass's, for heights that fold whole, ones with rows left
-    # over and ones too short to fold, for mono8 and mono16, and for nothing, a
-    # few and most pixels above the level (a flooded fold takes the direct pass).
+    # The full-frame search lists pixels above the level from a four-way fold
+    # of the frame, read as 64-bit words; the list (positions, order, dtypes,
+    # values) must be the direct threshold pass's, for heights that fold whole,
+    # ones with rows left over and ones too short to fold, for folds of whole
+    # words and ones that end inside a word (compared pixel by pixel), for
+    # mono8 and mono16, and for nothing, a few and most pixels above the level
+    # (a flooded fold takes the direct pass).
     rng = np.random.default_rng(20)
     det = SpotDetector()
     direct_pass = det._above_direct
     fallbacks = []
     det._above_direct = lambda *a: fallbacks.append(1) or direct_pass(*a)
     for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
-        for shape in ((256, 320), (264, 200), (263, 200), (97, 600), (7, 40), (3, 50)):
+        # Folds of (h // 4) * w pixels: 40 * 3334 is a whole number of 4-pixel
+        # (mono16) words but not of 8-pixel (mono8) ones, 10 * 3333 of neither.
+        shapes = ((256, 320), (264, 200), (263, 200), (97, 600), (7, 4000), (40, 3334), (41, 3333))
+        for shape in shapes + ((3, 50),):
             img = rng.integers(0, 100, shape).astype(dtype)
             h, w = shape
             # Sparse bright pixels anywhere, in the last row (left over by the
@@ -480,7 +486,7 @@ def test_foreground_listed_through_the_folded_frame_equals_the_direct_pass():
             for t in (0, 98, 200, top - 2, top - 1):
                 fallbacks.clear()
                 folded = det._above(img, t, top)
-                assert bool(fallbacks) == (h < 8 or t < 100), (shape, t)
+                assert bool(fallbacks) == (h < 1 << _FOLDS or t < 100), (shape, t)
                 direct = direct_pass(img, t, top)
                 if direct is None:
                     assert folded is None

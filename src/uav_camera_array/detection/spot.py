@@ -139,7 +139,7 @@ class SpotParams:
 
 
 # The full-frame search folds the frame to 1 / 2^_FOLDS of its height (SpotDetector._above).
-_FOLDS = 3
+_FOLDS = 2
 
 _AXIS_TABLES: dict[tuple, tuple[np.ndarray, ...]] = {}
 
@@ -636,6 +636,34 @@ def _threshold_centroid(
     return (w.sum(axis=1) * ux).sum(axis=1) / total, (w.sum(axis=2) * uy).sum(axis=1) / total
 
 
+def _fold_hits(fold: np.ndarray, t: int, limit: int) -> np.ndarray | None:
+    """Ascending flat indices of the pixels of a C-contiguous ``fold`` above ``t``; None if more than ``limit``.
+
+    The fold's pixels at or below the level are zeroed in place (a threshold
+    pass over a few hundred KB still in the cache), and the fold is then read
+    as 64-bit words: only the words not zero, a few dozen to a few thousand of
+    tens of thousands, are listed and split into their pixels. NumPy's
+    ``flatnonzero`` reads a bool array at about 5 GB/s, so listing the word
+    mask (one bool per 8 bytes) instead of a mask of every pixel takes a
+    fraction of the time; a fold whose size is not a whole number of words
+    is compared pixel by pixel.
+    """
+    per = 8 // fold.itemsize
+    if fold.size % per:
+        hits = np.flatnonzero(fold > t)
+        return None if hits.size > limit else hits
+    if t > 0:  # (pixels are >= 0: at t == 0 the pixels above it are the nonzero ones)
+        cv2.threshold(fold, t, 0, cv2.THRESH_TOZERO, dst=fold)
+    words = fold.reshape(-1).view(np.uint64)
+    nonzero = np.flatnonzero(words != 0)
+    if nonzero.size > limit:  # at least as many pixels as words
+        return None
+    word, at = np.nonzero(words.take(nonzero).view(fold.dtype).reshape(-1, per))
+    hits = (nonzero * per).take(word)
+    hits += at
+    return None if hits.size > limit else hits
+
+
 def _pixels_at(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """The values of a C-contiguous ``image`` at integer pixels ``xy`` (N, 2) x, y.
 
@@ -792,23 +820,22 @@ class SpotDetector:
 
         None if there are none.
 
-        The frame is first folded to an eighth of its height: the per-pixel
-        maximum of its top and bottom halves, then of that one's halves, and
-        once more (OpenCV's multi-threaded passes; the first reads the frame
-        once and writes half of it). Only the fold is compared with the level
-        and scanned (NumPy's compare and ``flatnonzero``, a SIMD pass over
-        256 KB); each pixel above the level there stands for one or more of
-        eight frame pixels (rows y + j h/8), which are then read and tested
-        themselves. The last h mod 8 rows are tested directly. That lists the
+        The frame is first folded to a quarter of its height: the per-pixel
+        maximum of its top and bottom halves, then of that one's halves
+        (OpenCV's multi-threaded passes; the first reads the frame once and
+        writes half of it). Only the fold is then searched (:func:`_fold_hits`);
+        each of its pixels above the level stands for one or more of four
+        frame pixels (rows y + j h/4), which are then read and tested
+        themselves. The last h mod 4 rows are tested directly. That lists the
         same pixels in the same raster order as a threshold pass and a scan
         of the whole frame (the bands are concatenated in order, each in
-        raster order), for much less: on 2048x2048 mono8 at 2 threads, 0.38
-        against 0.44 ms with OpenCV 5.1, where ``findNonZero`` is vectorised,
-        and 0.55 against 1.53 ms with OpenCV 4.10 (Ubuntu 24.04's), where it
-        is not. Frames under eight rows, of 2^31 pixels and more (the flat
-        indices are int32), and ones whose fold is densely above the level (a
-        flooded frame, where the re-test would cost more than it saves) take
-        the direct pass.
+        raster order), for less: on 2048x2048 mono8, 0.43 against 0.44 ms for
+        the pass and scan with OpenCV 5.1 at 2 threads, where ``findNonZero``
+        is vectorised, and about a third of it with OpenCV 4.10 (Ubuntu
+        24.04's), where it is not. Frames under four rows, of 2^31 pixels and
+        more (the flat indices are int32), and ones whose fold is densely
+        above the level (a flooded frame, where the re-test would cost more
+        than it saves) take the direct pass.
         """
         h, w = img.shape
         q = h >> _FOLDS
@@ -821,8 +848,8 @@ class SpotDetector:
             out = self._buffer(1 + i, (m, w), img.dtype)
             cv2.max(fold[:m], fold[m:], dst=out)
             fold = out
-        hits = np.flatnonzero(fold > t)
-        if hits.size > fold.size // 64:
+        hits = _fold_hits(fold, t, fold.size // 64)
+        if hits is None:
             return self._above_direct(img, t, top)
         # Flat indices in int32 (the frame is below 2^31 pixels), whose
         # arithmetic costs half of int64's; band-major, so in raster order.

@@ -169,6 +169,30 @@ def test_background_level_from_the_per_row_table_equals_the_direct_interpolation
             assert np.array_equal(bg.at_pixels(xy[0], xy[1], size), bg.at(xy[0], xy[1]))
 
 
+def test_background_grid_is_padded_by_linear_extrapolation():
+    # The level grid gets one tile on every side: 2 v[0] - v[1] before the
+    # first tile and likewise after the last (the value itself on an axis of
+    # one tile), columns first, then whole rows, so the corners extrapolate
+    # the extrapolated columns. Compared bit for bit with that recipe, on
+    # levels with full mantissas in both float widths.
+    rng = np.random.default_rng(9)
+
+    def extend(v, axis):
+        first, last = np.take(v, [0], axis), np.take(v, [-1], axis)
+        if v.shape[axis] > 1:
+            first = 2 * first - np.take(v, [1], axis)
+            last = 2 * last - np.take(v, [-2], axis)
+        return np.concatenate([first, v, last], axis)
+
+    for dtype in (np.float32, np.float64):
+        for shape in ((6, 8), (2, 3), (1, 5), (4, 1), (1, 1)):
+            level = (20.0 + rng.normal(0.0, 3.0, shape)).astype(dtype)
+            grid = Background(level=level, tile=128, sigma=2.0)._padded()
+            expected = extend(extend(level, 1), 0)
+            assert grid.dtype == dtype and grid.shape == expected.shape
+            assert np.array_equal(grid, expected), (dtype, shape)
+
+
 def test_isolated_hot_pixels_are_not_spots():
     rng = np.random.default_rng(6)
     fr = noise_frame(rng, (512, 512), 20.0, 2.0)

@@ -171,6 +171,42 @@ def _axis_tables(
     return _AXIS_TABLES[key]
 
 
+_GRID_CONSTANTS: dict[tuple, tuple[np.ndarray, ...]] = {}
+
+
+def _grid_constants(shape: tuple[int, int], dtype: np.dtype) -> tuple[np.ndarray, ...]:
+    """Per level-grid shape (ny, nx) and dtype (cached): the extrapolation matrices of Background's padding.
+
+    Ey (ny + 2, ny) and Ex^T (nx, nx + 2), whose products pad a grid by one
+    linearly extrapolated tile on every side; then at_points' constants for
+    the padded grid: the largest fractional tile index (x, y), the largest
+    left / upper tile index (x, y), and the flat offsets of a tile centre's
+    four neighbours.
+    """
+    key = (shape, dtype)
+    if key not in _GRID_CONSTANTS:
+        if len(_GRID_CONSTANTS) > 16:  # a few streams' grids; never grows without bound
+            _GRID_CONSTANTS.clear()
+        mats = []
+        for n in shape:
+            e = np.zeros((n + 2, n), dtype)
+            e[1:-1] = np.eye(n, dtype=dtype)
+            if n > 1:
+                e[0, :2] = e[-1, -1:-3:-1] = (2, -1)
+            else:
+                e[0, 0] = e[-1, 0] = 1
+            mats.append(e)
+        ny, nx = shape[0] + 2, shape[1] + 2
+        _GRID_CONSTANTS[key] = (
+            mats[0],
+            np.ascontiguousarray(mats[1].T),
+            np.array([[nx - 1.0], [ny - 1.0]]),
+            np.array([[nx - 2], [ny - 2]]),
+            np.array([0, 1, nx, nx + 1]),
+        )
+    return _GRID_CONSTANTS[key]
+
+
 @dataclass(frozen=True)
 class Background:
     """Local background level per tile (DN), tile side (px) and the frame's noise sigma (DN)."""
@@ -180,45 +216,22 @@ class Background:
     sigma: float
 
     def __post_init__(self) -> None:
-        grid = self._pad()
-        ny, nx = grid.shape
+        lv = self.level
+        ey, ex_t, *lookup = _grid_constants(lv.shape, lv.dtype)
+        # The level grid with one tile of linear extrapolation on every side
+        # (2 v[0] - v[1] before the first value, the same after the last; the
+        # value itself on an axis of one tile): columns first, then whole rows,
+        # so the corners come from the extrapolated columns. As two products
+        # with 0 / 1 / 2 / -1 matrices, exact: each value is one product or
+        # one difference of two exact doubles, rounded once, plus zeros.
+        grid = ey @ (lv @ ex_t)
         object.__setattr__(self, "_grid", grid)
         # Constants of at_points (which runs on a handful of points per ROI frame,
         # where building them per call costs more than the interpolation).
-        object.__setattr__(
-            self,
-            "_lookup",
-            (
-                grid.ravel(),
-                np.array([[nx - 1.0], [ny - 1.0]]),
-                np.array([[nx - 2], [ny - 2]]),
-                np.array([0, 1, nx, nx + 1]),
-            ),
-        )
+        object.__setattr__(self, "_lookup", (grid.ravel(), *lookup))
 
     def _padded(self) -> np.ndarray:
         return self._grid  # type: ignore[attr-defined]
-
-    def _pad(self) -> np.ndarray:
-        """The level grid with one tile of linear extrapolation on every side."""
-        lv = self.level
-        ny, nx = lv.shape
-        # Filled in place, columns first and then whole rows (corners from the
-        # extrapolated columns): one allocation instead of two stacks of copies.
-        out = np.empty((ny + 2, nx + 2), lv.dtype)
-        mid = out[1:-1]
-        mid[:, 1:-1] = lv
-        if nx > 1:
-            np.subtract(2 * lv[:, 0], lv[:, 1], out=mid[:, 0])
-            np.subtract(2 * lv[:, -1], lv[:, -2], out=mid[:, -1])
-        else:
-            mid[:, 0] = mid[:, -1] = lv[:, 0]
-        if ny > 1:
-            np.subtract(2 * out[1], out[2], out=out[0])
-            np.subtract(2 * out[-2], out[-3], out=out[-1])
-        else:
-            out[0] = out[-1] = out[1]
-        return out
 
     def at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Background level at pixel positions: bilinear between tile centres, linear beyond."""
@@ -350,21 +363,25 @@ def estimate_background(
 _BELOW = np.arange(3)[:, None]
 
 
-def cluster_points(x: np.ndarray, y: np.ndarray, window: float) -> np.ndarray:
+def cluster_points(
+    x: np.ndarray, y: np.ndarray, window: float, width: int | None = None
+) -> np.ndarray:
     """Single-linkage labels of pixel positions on a grid of cells of side J (eq. 4).
 
     Pixels closer than J always share a label (they lie in the same or 8-adjacent
     cells); pixels more than 2*sqrt(2)*J apart never do unless linked through
     others. Labels are in 0..K-1 but need not all be used (a label is the index
     of a cluster's first cell). Runs on the sparse foreground only: cost grows
-    with the number of foreground pixels, not the frame size.
+    with the number of foreground pixels, not the frame size. ``width``: a
+    bound on x (every x < width), such as the frame's width, if known (it
+    saves a pass to find the largest x; the labels are the same).
     """
     if x.size == 0:
         return np.zeros(0, np.int64)
     c = math.ceil(window)
     cx = x.astype(np.int64) // c
     cy = y.astype(np.int64) // c
-    ncx = int(cx.max()) + 2
+    ncx = (int(cx.max()) if width is None else (width - 1) // c) + 2
     keys = cy * ncx + cx
     # np.unique(keys, return_inverse=True), by hand: a stable argsort and a
     # run mask (the same cells and inverse, without np.unique's extra passes).
@@ -683,6 +700,7 @@ class SpotDetector:
         self._since_full = 0
         self._buffers: dict[tuple[int, np.dtype], np.ndarray] = {}
         self._flood_warned = False
+        self._desc = np.zeros(0, np.int64)
         self._roi_key: tuple[int, int] | None = None
         self._roi: tuple = ()
         self.last_full_frame = False
@@ -765,7 +783,7 @@ class SpotDetector:
                 self.frames.name,
                 100.0 * x.size / img.size,
             )
-        label = cluster_points(x, y, p.cluster_window)
+        label = cluster_points(x, y, p.cluster_window, img.shape[1])
         area = np.bincount(label)  # 0 for unused labels
         # Brightest pixel of each cluster in one pass: max of (value, -index) packed
         # in an int64, so that of equal values the first in raster order wins, as
@@ -773,7 +791,9 @@ class SpotDetector:
         # (A label no pixel has keeps `last`, so names pixel 0: its area is 0, never a candidate.)
         last = (1 << 22) - 1
         best = np.full(area.size, last, np.int64)
-        np.maximum.at(best, label, (val.astype(np.int64) << 22) | (last - np.arange(x.size)))
+        if self._desc.size < x.size:  # last - (0, 1, 2, ...), kept: one slice per frame
+            self._desc = last - np.arange(max(x.size, 2 * self._desc.size))
+        np.maximum.at(best, label, (val.astype(np.int64) << 22) | self._desc[: x.size])
         first = last - (best & last)
         peak_xy = xy[first].T.astype(np.int64)  # (2, clusters): each one's brightest pixel
         ok = (area >= p.min_area) & (area <= p.max_area)

@@ -152,6 +152,22 @@ def test_background_level_from_frame_size_tables_equals_the_direct_interpolation
     assert np.array_equal(bg.at_points(xy, shape), bg.at(xy[0], xy[1]))
 
 
+def test_background_level_on_a_grid_of_pixels_equals_the_direct_interpolation():
+    # The gradient path reads the level at its blocks' corners, a cross
+    # product of columns and rows: the same numbers bit for bit, margins included.
+    rng = np.random.default_rng(17)
+    for dtype in (np.float32, np.float64):
+        level = (20.0 + rng.normal(0.0, 3.0, (5, 7))).astype(dtype)
+        bg = Background(level=level, tile=128, sigma=2.0)
+        shape = (600, 850)
+        xs = np.concatenate([[0, 849], rng.integers(0, 850, 40)])
+        ys = np.concatenate([[0, 599], rng.integers(0, 600, 30)])
+        grid = bg.at_grid(xs, ys, shape)
+        xx, yy = np.meshgrid(xs, ys)
+        assert grid.shape == (ys.size, xs.size)
+        assert np.array_equal(grid.ravel(), bg.at(xx.ravel(), yy.ravel()))
+
+
 def test_background_level_from_the_per_row_table_equals_the_direct_interpolation():
     # ROI mode reads its peaks' levels from the grid interpolated along x once
     # per background: the same numbers bit for bit, also after the frame size
@@ -556,17 +572,73 @@ def test_centred_refinement_equals_the_general_path(monkeypatch):
                 assert a.dtype == b.dtype and np.array_equal(a, b)
 
 
-def test_gradient_threshold_compared_as_floats_equals_the_integer_comparison():
-    # With a background gradient the frame is compared with a per-pixel float
-    # threshold map; for integer pixels that is the comparison with the map
-    # floored, clipped to the top value and cast to the frame's dtype.
+def _exact_listing(img, bg, ks):
+    """Every pixel above bg.at(x, y) + ks, by brute force: (N, 2) x, y in raster order and values."""
+    h, w = img.shape
+    yy, xx = np.divmod(np.arange(h * w), w)
+    idx = np.flatnonzero(img.ravel() > bg.at_points(np.stack([xx, yy]), img.shape) + ks)
+    return np.stack([xx[idx], yy[idx]], axis=1), img.ravel()[idx]
+
+
+def test_gradient_listing_compares_each_pixel_with_its_own_threshold():
+    # With a background gradient every pixel is compared with its own level
+    # + k sigma, exactly as Background.at_points gives it (ROI mode's level):
+    # the per-block bounds and folds of the fast path, and the threshold-map
+    # fallback, must list the brute-force set, in raster order, with values.
+    # Gradients along either axis, radial vignetting and a steep ramp (whose
+    # fold is flooded: the fallback); tiles whose half is a multiple of 4 px
+    # and one whose is not (the fallback); heights with rows left over by the
+    # fold of four and widths that end inside a block and inside a word.
     rng = np.random.default_rng(23)
-    for dtype, top, span in ((np.uint8, 255, 300.0), (np.uint16, 65535, 70000.0)):
+    det = SpotDetector()
+    fallback = det._above_map
+    used = []
+    det._above_map = lambda *a: used.append(1) or fallback(*a)
+    cases = [
+        # shape, (tile, step), gradient (DN over the frame), axis
+        ((256, 384), (64, 8), 12.0, 1),
+        ((262, 390), (64, 8), 12.0, 0),
+        ((301, 403), (96, 16), 15.0, "radial"),
+        ((200, 330), (100, 10), 12.0, 1),
+        ((256, 320), (64, 8), 300.0, 1),
+    ]
+    for dtype, scale in ((np.uint8, 1), (np.uint16, 200)):
+        for shape, (tile, step), span, axis in cases:
+            h, w = shape
+            if axis == "radial":
+                yy, xx = np.mgrid[0:h, 0:w]
+                ramp = -span * (((xx - w / 2) / w) ** 2 + ((yy - h / 2) / h) ** 2) * 2
+            else:
+                ramp = np.linspace(0.0, span, shape[axis])
+                ramp = ramp[None, :] if axis == 1 else ramp[:, None]
+            fr = (noise_frame(rng, shape, 30.0, 2.0) + ramp) * scale
+            add_spots(fr, random_centres(rng, 5, shape, 10, 10), 1.5, 20.0 * scale)
+            img = quantise(fr, dtype)
+            bg = estimate_background(img, tile, step)
+            top = np.iinfo(dtype).max
+            ks = 4.0 * bg.sigma
+            expected = _exact_listing(img, bg, ks)
+            used.clear()
+            fast = det._above_gradient(img, bg, ks, top)
+            want_fallback = tile % 8 != 0 or span > 100
+            assert bool(used) == want_fallback, (shape, tile, span)
+            for got in (fast, det._above_map(img, bg, ks, top)):
+                assert got is not None
+                for a, b in zip(got, expected):
+                    assert np.array_equal(a, b), (dtype, shape, tile, axis)
+                assert got[0].dtype == np.int32 and got[1].dtype == dtype
+
+
+def test_threshold_map_is_the_exact_threshold_to_float32_rounding():
+    # The fallback lists pixels above the float32 map less a slack of 1e-5 of
+    # the top value; the map must stay well within it of the exact threshold.
+    rng = np.random.default_rng(24)
+    for dtype, span in ((np.uint8, 200.0), (np.uint16, 60000.0)):
         shape = (256, 384)
         fr = noise_frame(rng, shape, 0.0, 2.0) + np.linspace(0.0, span, shape[1])[None, :]
         img = quantise(fr, dtype)
         bg = estimate_background(img, 64, 8)
-        m = bg.threshold_map(img.shape, 4.0)
-        assert 0 <= m.min() < 0.5 * top < top < m.max()  # from near 0 to beyond the top
-        integer = img > np.minimum(np.floor(m), top).astype(dtype)
-        assert np.array_equal(np.greater(img, m), integer)
+        yy, xx = np.divmod(np.arange(img.size), shape[1])
+        exact = bg.at_points(np.stack([xx, yy]), shape) + 4.0 * bg.sigma
+        m = bg.threshold_map(shape, 4.0).ravel()
+        assert np.abs(m - exact).max() < 0.1 * 1e-5 * (np.iinfo(dtype).max + 1)

@@ -6,6 +6,8 @@ Speed, on 2048x2048 mono8 NIR frames with 1-20 spots:
   - ROI mode (predicted positions given) vs full frame (target >= 10x faster);
 each printed twice, with OpenCV's default thread count and with cv2.setNumThreads(1)
 (the replay runs one detection lane per core, so a lane's detection gets one core).
+Beside them, without a target: full-frame search on vignetted frames (each pixel
+compared with its own threshold), against the same search through a threshold map.
 Accuracy, on pixel-integrated Gaussian spots (PSF sigma 0.8-3 px, random sub-pixel
 centres, peak SNR 20): per-axis RMS error and bias of each centroid method beside the
 binary-blob moment centroid (targets RMS <= 0.05 px, |bias| <= 0.01 px); recall at
@@ -161,6 +163,59 @@ def speed_figures(label: str, frames: list[np.ndarray], preds: dict, repeat: int
     )
 
 
+def vignetted(rng: np.random.Generator, n_frames: int, repeat: int) -> None:
+    """Full-frame search on vignetted frames (a background gradient), against the threshold-map path.
+
+    Real lenses darken towards the corners; once the tile levels spread by more
+    than 1 sigma the detector compares each pixel with its own threshold. The
+    baseline is the same detector with that comparison made through a
+    full-resolution threshold map (its fallback), on the same frames; no target
+    of issue 3 covers these frames, so no verdict is printed.
+    """
+    yy, xx = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    r2 = ((xx - SHAPE[1] / 2) ** 2 + (yy - SHAPE[0] / 2) ** 2) / (SHAPE[0] / 2) ** 2
+    falloff = 1.0 - 0.15 * r2  # 30 % darker in the corners: 3 sigma of noise
+    frames = []
+    for i in range(n_frames):
+        k = 1 + (i * 19) // max(n_frames - 1, 1)
+        c = random_centres(rng, k, SHAPE, 20, 40)
+        fr = noise_frame(rng, SHAPE, 0.0, NOISE) + BACKGROUND * falloff
+        add_spots(fr, c, rng.uniform(0.8, 3.0, k), NOISE * rng.uniform(20, 100, k))
+        frames.append(quantise(fr))
+    det, mapped = SpotDetector(), SpotDetector()
+    mapped._above_gradient = lambda img, bg, ks, top: mapped._above_map(img, bg, ks, top)
+    for f in frames:
+        a, b = det.detect(f), mapped.detect(f)
+        assert np.array_equal(a.uv, b.uv) and np.array_equal(a.area, b.area)
+    bg = det.background
+    assert bg is not None
+    level = int(BACKGROUND + 4 * NOISE)
+    out = np.empty(SHAPE, np.uint8)
+
+    def threshold_only(f):
+        return cv2.threshold(f, level, 255, cv2.THRESH_BINARY, dst=out)
+
+    print(
+        f"vignetted: {n_frames} frames 2048x2048 mono8, 30 % darker corners"
+        f" (tile levels spread {float(np.ptp(bg.level)) / bg.sigma:.1f} sigma), 1-20 spots"
+    )
+    default_threads = cv2.getNumThreads()
+    try:
+        for threads in sorted({default_threads, 1}, reverse=True):
+            cv2.setNumThreads(threads)
+            f_thr, f_det, f_map = timed(
+                [threshold_only, det._detect_full, mapped._detect_full], frames, repeat
+            )
+            t_thr, t_det, t_map = (float(np.median(x)) for x in (f_thr, f_det, f_map))
+            print(
+                f"  [OpenCV {threads} thread{'s' if threads > 1 else ''}] full frame {t_det * 1e3:.3f} ms"
+                f" = {t_det / t_thr:.2f}x threshold, {t_map / t_det:.1f}x faster than through a"
+                f" threshold map ({t_map * 1e3:.3f} ms; {spread(f_map, f_det)})"
+            )
+    finally:
+        cv2.setNumThreads(default_threads)
+
+
 def verdict(ok: bool) -> str:
     return "met" if ok else "MISSED"
 
@@ -230,6 +285,7 @@ def main() -> None:
     q = args.quick
     print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads")
     speed(rng, 6 if q else 20, 5 if q else 20)
+    vignetted(rng, 6 if q else 20, 5 if q else 10)
     accuracy(rng, 4 if q else 12)
     recall_and_false_alarms(rng, 10 if q else 40)
 

@@ -8,10 +8,13 @@ bright spot on a dark, noisy frame. The detector:
    by the next step);
 2. lists the few foreground pixels above the threshold (fixed level, or
    adaptive: ``threshold_sigma`` sigma above the local background): the frame
-   is read once, by a per-pixel maximum folding it to an eighth of its height,
-   which is compared with the level and scanned; the eight frame pixels
-   behind each hit are then tested themselves. Everything after that
-   works on a sparse point set, never on the full frame again;
+   is read once, by a per-pixel maximum folding it to a quarter of its
+   height, which is compared with the level and scanned word by word; the
+   four frame pixels behind each hit are then tested themselves. With a
+   background gradient (vignetting, sky glow) each pixel is compared with its
+   own threshold: the fold's pixels with a bound per 64 px block, the
+   candidates behind them exactly. Everything after that works on a sparse
+   point set, never on the full frame again;
 3. clusters foreground pixels closer than the clustering window J into one
    candidate (eq. 4) and drops isolated pixels (the effect a morphological
    opening has on a sparse foreground: hot pixels), clusters outside the area

@@ -893,10 +893,10 @@ class SpotDetector:
         themselves. The last h mod 4 rows are tested directly. That lists the
         same pixels in the same raster order as a threshold pass and a scan
         of the whole frame (the bands are concatenated in order, each in
-        raster order), for less: on 2048x2048 mono8, 0.43 against 0.44 ms for
-        the pass and scan with OpenCV 5.1 at 2 threads, where ``findNonZero``
-        is vectorised, and about a third of it with OpenCV 4.10 (Ubuntu
-        24.04's), where it is not. Frames under four rows, of 2^31 pixels and
+        raster order), for less: on 2048x2048 mono8 at 2 threads, 0.82x the
+        time of the pass and scan with OpenCV 5.1, where ``findNonZero`` is
+        vectorised, and 0.43x with OpenCV 4.10 (Ubuntu 24.04's), where it is
+        not (same-run ratios). Frames under four rows, of 2^31 pixels and
         more (the flat indices are int32), and ones whose fold is densely
         above the level (a flooded frame, where the re-test would cost more
         than it saves) take the direct pass.
@@ -968,10 +968,10 @@ class SpotDetector:
         their block's bound are given their exact threshold, and the list is
         sorted back into raster order. The last h mod 4 rows are all given
         their exact thresholds. A whole 2048x2048 search with a gradient then
-        takes 1.5x a flat frame's (1.6 ms with OpenCV 5.1 at 2 threads),
-        against 6x (7.3 ms) through a full-resolution threshold map, a 26 MB
-        float32 resize compared with every pixel. Tiles whose half is not a multiple of
-        4 px, frames under four rows, folds densely above their bounds and
+        takes 1.3-1.5x a flat frame's, and a sixth of the time it takes
+        through a full-resolution threshold map (a 26 MB float32 resize
+        compared with every pixel). Tiles whose half is not a multiple of 4 px,
+        frames under four rows, folds densely above their bounds and
         thresholds below 0 take :meth:`_above_map`.
         """
         h, w = img.shape
@@ -1018,10 +1018,11 @@ class SpotDetector:
             return self._above_map(img, bg, ks, top)
         hits = hits.astype(np.int32)
         r = hits // np.int32(w)
-        floor = rows.reshape(-1).take((r * 4 // b) * w + (hits - r * w))
-        cand = ((hits + r * (3 * w))[:, None] + band).ravel()  # rows 4r .. 4r + 3
+        # Each hit's block bound, and the four frame pixels behind it (rows 4r .. 4r + 3).
+        at_bound = rows.reshape(-1).take((r * 4 // b) * w + (hits - r * w))
+        cand = ((hits + r * (3 * w))[:, None] + band).ravel()
         val = img.reshape(-1).take(cand)
-        keep = val > np.repeat(floor, 4)
+        keep = val > np.repeat(at_bound, 4)
         cand = cand[keep]
         if h4 < h:
             cand = np.concatenate([cand, np.arange(h4 * w, h * w, dtype=np.int32)])

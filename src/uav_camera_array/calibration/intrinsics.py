@@ -215,7 +215,9 @@ def detect_board(img: np.ndarray, board: BoardSpec) -> tuple[np.ndarray, np.ndar
 def _charuco_detector(board: BoardSpec):
     aruco = getattr(cv2, "aruco", None)
     if aruco is None or not hasattr(aruco, "CharucoDetector"):
-        raise IntrinsicsError("board: ChArUco needs the OpenCV >= 4.7 cv2.aruco API (cv2.aruco.CharucoDetector)")
+        raise IntrinsicsError(
+            "board: ChArUco needs the OpenCV >= 4.7 cv2.aruco API (cv2.aruco.CharucoDetector)"
+        )
     try:
         dictionary = aruco.getPredefinedDictionary(getattr(aruco, board.dictionary))
     except AttributeError:

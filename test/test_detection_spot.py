@@ -504,12 +504,24 @@ def test_foreground_listed_through_the_folded_frame_equals_the_direct_pass():
     # ones with rows left over and ones too short to fold, for folds of whole
     # words and ones that end inside a word (compared pixel by pixel), for
     # mono8 and mono16, and for nothing, a few and most pixels above the level
-    # (a flooded fold takes the direct pass).
+    # (a flooded fold takes the direct pass); with one OpenCV thread and with
+    # two (OpenCV splits its passes over the frame among its threads).
+    cv2 = pytest.importorskip("cv2")
     rng = np.random.default_rng(20)
     det = SpotDetector()
     direct_pass = det._above_direct
     fallbacks = []
     det._above_direct = lambda *a: fallbacks.append(1) or direct_pass(*a)
+    before = cv2.getNumThreads()
+    try:
+        for threads in (1, 2):
+            cv2.setNumThreads(threads)
+            _check_folded_listing(det, direct_pass, fallbacks, rng)
+    finally:
+        cv2.setNumThreads(before)
+
+
+def _check_folded_listing(det, direct_pass, fallbacks, rng):
     for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
         # Folds of (h // 4) * w pixels: 40 * 3334 is a whole number of 4-pixel
         # (mono16) words but not of 8-pixel (mono8) ones, 10 * 3333 of neither.

@@ -893,13 +893,13 @@ class SpotDetector:
         themselves. The last h mod 4 rows are tested directly. That lists the
         same pixels in the same raster order as a threshold pass and a scan
         of the whole frame (the bands are concatenated in order, each in
-        raster order), for less: on 2048x2048 mono8 at 2 threads, 0.82x the
+        raster order), for less: on 2048x2048 mono8 at 2 threads, 0.95x the
         time of the pass and scan with OpenCV 5.1, where ``findNonZero`` is
-        vectorised, and 0.43x with OpenCV 4.10 (Ubuntu 24.04's), where it is
-        not (same-run ratios). Frames under four rows, of 2^31 pixels and
-        more (the flat indices are int32), and ones whose fold is densely
-        above the level (a flooded frame, where the re-test would cost more
-        than it saves) take the direct pass.
+        vectorised, and 0.4x with OpenCV 4.10 (Ubuntu 24.04's), where it is
+        not (same-run ratios, the order of the two rotated). Frames under
+        four rows, of 2^31 pixels and more (the flat indices are int32), and
+        ones whose fold is densely above the level (a flooded frame, where
+        the re-test would cost more than it saves) take the direct pass.
         """
         h, w = img.shape
         q = h >> _FOLDS

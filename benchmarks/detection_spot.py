@@ -43,13 +43,16 @@ def timed(fns, frames, repeat: int) -> list[np.ndarray]:
     frames in turn (so no frame is still in the CPU caches from its previous
     call); the functions alternate sequence by sequence, so load from other
     processes on the machine hits all of them alike and the ratios stay
-    meaningful.
+    meaningful, and their order turns by one each repeat: a function's
+    sequence is slower by ~5 % after some others' (the baseline's large
+    allocations), and each takes each place in turn.
     """
     best = np.full((len(fns), len(frames)), np.inf)
     for fn in fns:
         fn(frames[0])
-    for _ in range(repeat):
-        for i, fn in enumerate(fns):
+    for r in range(repeat):
+        for i in np.roll(np.arange(len(fns)), -r):
+            fn = fns[i]
             for j, f in enumerate(frames):
                 t0 = time.perf_counter()
                 fn(f)

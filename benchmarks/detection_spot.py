@@ -288,9 +288,9 @@ def main() -> None:
     q = args.quick
     print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads")
     speed(rng, 6 if q else 20, 5 if q else 20)
-    vignetted(rng, 6 if q else 20, 5 if q else 10)
     accuracy(rng, 4 if q else 12)
     recall_and_false_alarms(rng, 10 if q else 40)
+    vignetted(rng, 6 if q else 20, 5 if q else 10)  # last: the others' frames as before it
 
 
 if __name__ == "__main__":

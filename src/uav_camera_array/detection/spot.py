@@ -427,14 +427,14 @@ def cluster_points(
     keys = cy * ncx + cx
     # np.unique(keys, return_inverse=True), by hand: a stable argsort and a
     # run mask (the same cells and inverse, without np.unique's extra passes).
-    order = np.argsort(keys, kind="stable")
+    order = keys.argsort(kind="stable")
     sk = keys[order]
     new_cell = np.empty(sk.size, bool)
     new_cell[0] = True
     np.not_equal(sk[1:], sk[:-1], out=new_cell[1:])
     cells = sk[new_cell]
     inverse = np.empty(sk.size, np.int64)
-    inverse[order] = np.cumsum(new_cell) - 1
+    inverse[order] = new_cell.cumsum() - 1
     n = cells.size
     if n == 1:
         return np.zeros(x.size, np.int64)
@@ -445,12 +445,12 @@ def cluster_points(
     # below (keys t-1, t, t+1 with t = cell + ncx) are the (up to) three cells
     # from the first one not below t-1: one search for all three. Reads past
     # the last cell land on a sentinel key above every t+1, so never hit.
-    right = np.flatnonzero(cells[1:] == cells[:-1] + 1)
+    right = (cells[1:] == cells[:-1] + 1).nonzero()[0]
     low = cells + (ncx - 1)
-    start = np.searchsorted(cells, low)
+    start = cells.searchsorted(low)
     nxt = start + _BELOW  # (3, n)
     hit = np.concatenate([cells, cells[-1:] + (ncx + 2)])[np.minimum(nxt, n)] <= low + 2
-    below_a = np.nonzero(hit)[1]  # the cell of each edge: hit's column
+    below_a = hit.nonzero()[1]  # the cell of each edge: hit's column
     a = np.concatenate([right, below_a])
     b = np.concatenate([right + 1, nxt[hit]])
     if a.size == 0:
@@ -718,10 +718,10 @@ def _fold_hits(
     if t > 0:  # (pixels are >= 0: at t == 0 the pixels above it are the nonzero ones)
         cv2.threshold(fold, t, 0, cv2.THRESH_TOZERO, dst=fold)
     words = fold.reshape(-1).view(np.uint64)
-    nonzero = np.flatnonzero(np.not_equal(words, 0, out=word_mask))
+    nonzero = np.not_equal(words, 0, out=word_mask).nonzero()[0]
     if nonzero.size > limit:  # at least as many pixels as words
         return None
-    word, at = np.nonzero(words.take(nonzero).view(fold.dtype).reshape(-1, per))
+    word, at = words.take(nonzero).view(fold.dtype).reshape(-1, per).nonzero()
     hits = (nonzero * per).take(word)
     hits += at
     return None if hits.size > limit else hits
@@ -829,7 +829,8 @@ class SpotDetector:
         # in the ROI search's argmax (the same peak, so the same centroid).
         # (A label no pixel has keeps `last`, so names pixel 0: its area is 0, never a candidate.)
         last = (1 << 22) - 1
-        best = np.full(area.size, last, np.int64)
+        best = np.empty(area.size, np.int64)
+        best.fill(last)
         if self._desc.size < x.size:  # last - (0, 1, 2, ...), kept: one slice per frame
             self._desc = last - np.arange(max(x.size, 2 * self._desc.size))
         np.maximum.at(best, label, (val.astype(np.int64) << 22) | self._desc[: x.size])
@@ -842,24 +843,24 @@ class SpotDetector:
             # window's border); 1 sigma of slack for the difference between the two.
             # Only on clusters within the area limits (most are single noise pixels).
             # The peaks' levels are kept for the refinement (the same numbers).
-            cand = np.flatnonzero(ok)
+            cand = ok.nonzero()[0]
             cand_level = bg.at_points(peak_xy[:, cand], img.shape)
             ok[cand] = (best[cand] >> 22) - cand_level >= (p.peak_sigma - 1.0) * bg.sigma
-        if p.max_elongation < np.inf and ok.any():
+        if p.max_elongation < np.inf and np.logical_or.reduce(ok):
             # Only the pixels of clusters still in the running (a few dozen of
             # hundreds): each cluster's moments are sums over its own pixels in
             # frame order, the same numbers whichever other clusters are left out.
             sel = ok[label]
             ok &= _elongation(x[sel], y[sel], label[sel], area) <= p.max_elongation
-        if not ok.any():
+        if not np.logical_or.reduce(ok):
             return Detections.empty()
-        idx = np.flatnonzero(ok)
+        idx = ok.nonzero()[0]
         if idx.size > 4 * p.max_spots:
             idx = idx[
                 np.argsort(-val[first[idx]].astype(np.int64), kind="stable")[: 4 * p.max_spots]
             ]
         # idx is a subset of cand (both ascending): its levels are looked up, not recomputed.
-        level = None if cand_level is None else cand_level[np.searchsorted(cand, idx)]
+        level = None if cand_level is None else cand_level[cand.searchsorted(idx)]
         return self._refine(img, peak_xy[:, idx], area[idx].astype(np.float64), bg, level)
 
     def _buffer(self, slot: int, shape: tuple[int, int], dtype: np.dtype) -> np.ndarray:
@@ -1251,7 +1252,7 @@ class SpotDetector:
         # callers), so the unchecked constructor gives what Detections() would.
         if np.count_nonzero(ok) == k and k <= p.max_spots:
             return Detections._trusted(uv, area, flux)
-        idx = np.flatnonzero(ok)
+        idx = ok.nonzero()[0]
         if idx.size > p.max_spots:
             idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]
         return Detections._trusted(uv[idx], area[idx], flux[idx])
@@ -1320,7 +1321,7 @@ class SpotDetector:
         ):
             return Detections._trusted(uv, area, flux)
         ok = (peak >= t_peak) & (np.minimum.reduce(total, axis=0) > 0) & (flux > 0)
-        idx = np.flatnonzero(ok)
+        idx = ok.nonzero()[0]
         if idx.size > p.max_spots:
             idx = idx[np.argsort(-peak[idx], kind="stable")[: p.max_spots]]
         return Detections._trusted(uv[idx], area[idx], flux[idx])

@@ -380,7 +380,8 @@ def estimate_background(
     # SIMD sort of a few thousand float32 beats a two-point partition).
     a = np.abs(d)
     n_d = a.size
-    mid = np.sort(a)
+    mid = a.copy()
+    mid.sort()
     mad = 0.5 * (float(mid[(n_d - 1) // 2]) + float(mid[n_d // 2]))
     sd = max(_MAD_TO_SIGMA * mad, 0.5 * math.sqrt(2.0))
     inside = d[a < _CLIP * sd]
@@ -390,9 +391,8 @@ def estimate_background(
     ty, tx = -(-sh // ts), -(-sw // ts)
     if ty * ts != sh or tx * ts != sw:
         s = np.pad(s, ((0, ty * ts - sh), (0, tx * ts - sw)), mode="edge")
-    blocks = np.sort(
-        s.reshape(ty, ts, tx, ts).transpose(0, 2, 1, 3).reshape(ty, tx, ts * ts), axis=2
-    )
+    blocks = s.reshape(ty, ts, tx, ts).transpose(0, 2, 1, 3).reshape(ty, tx, ts * ts)
+    blocks.sort(axis=2)  # in place: s, a copy of the samples, is not read again
     n = blocks.shape[2]
     # Interquartile mean: robust to a few bright samples, unbiased and not
     # integer-valued for noise, and the centre value of a tile with a gradient.
@@ -802,10 +802,10 @@ class SpotDetector:
             tile_thr = None
         else:
             tile_thr = bg.level + p.threshold_sigma * bg.sigma
-            level = float(tile_thr.min())
+            level = float(np.minimum.reduce(tile_thr, axis=None))
         if level >= top:
             return Detections.empty()
-        if tile_thr is not None and tile_thr.max() - level > bg.sigma:
+        if tile_thr is not None and np.maximum.reduce(tile_thr, axis=None) - level > bg.sigma:
             # A background gradient (sky glow, vignetting): each pixel is compared
             # with its own level + k sigma, not with the lowest one.
             listed = self._above_gradient(img, bg, p.threshold_sigma * bg.sigma, top)

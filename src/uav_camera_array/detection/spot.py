@@ -700,8 +700,8 @@ def _fold_hits(
 ) -> np.ndarray | None:
     """Ascending flat indices of the pixels of a C-contiguous ``fold`` above ``t``; None if more than ``limit``.
 
-    The fold's pixels at or below the level are zeroed in place (a threshold
-    pass over a few hundred KB still in the cache), and the fold is then read
+    The fold's pixels at or below the level are zeroed in place (a pass over
+    a few hundred KB still in the cache), and the fold is then read
     as 64-bit words: only the words not zero, a few dozen to a few thousand of
     tens of thousands, are listed and split into their pixels. NumPy's
     ``flatnonzero`` reads a bool array at about 5 GB/s, so listing the word
@@ -715,8 +715,14 @@ def _fold_hits(
     if fold.size % per:
         hits = np.flatnonzero(fold > t)
         return None if hits.size > limit else hits
-    if t > 0:  # (pixels are >= 0: at t == 0 the pixels above it are the nonzero ones)
-        cv2.threshold(fold, t, 0, cv2.THRESH_TOZERO, dst=fold)
+    if t > 0 and cv2.getNumThreads() > 1:
+        # A saturating subtraction: OpenCV before 5.0 runs it on one thread, and
+        # waking the thread pool for a pass over 1 MB costs more than it saves
+        # (OpenCV 4.10 at 2 threads: the whole search 0.955x the time with the
+        # threshold, order-balanced A/B; 5.1, where both are threaded: 0.98x).
+        cv2.subtract(fold, t, dst=fold)
+    elif t > 0:  # (pixels are >= 0: at t == 0 the pixels above it are the nonzero ones)
+        cv2.threshold(fold, t, 0, cv2.THRESH_TOZERO, dst=fold)  # on one thread, the faster
     words = fold.reshape(-1).view(np.uint64)
     nonzero = np.not_equal(words, 0, out=word_mask).nonzero()[0]
     if nonzero.size > limit:  # at least as many pixels as words

@@ -975,7 +975,7 @@ class SpotDetector:
         their block's bound are given their exact threshold, and the list is
         sorted back into raster order. The last h mod 4 rows are all given
         their exact thresholds. A whole 2048x2048 search with a gradient then
-        takes 1.3-1.5x a flat frame's, and a sixth of the time it takes
+        takes 1.1-1.5x a flat frame's, and a fifth to an eighth of the time
         through a full-resolution threshold map (a 26 MB float32 resize
         compared with every pixel). Tiles whose half is not a multiple of 4 px,
         frames under four rows, folds densely above their bounds and

@@ -209,6 +209,33 @@ def test_background_grid_is_padded_by_linear_extrapolation():
             assert np.array_equal(grid, expected), (dtype, shape)
 
 
+def test_small_frames_get_a_denser_background_sample():
+    # The default sample (every 32nd pixel, from 16 px in) finds nothing in a
+    # frame under 18 px on a side, and only a handful of pixels under 128 px.
+    # Such frames (8 px and up are accepted) are sampled at a quarter of their
+    # smaller side: the noise sigma comes out right, pure noise gives no spots
+    # where the centroid window (17 px) fits and the window's own clear error
+    # where it does not, and a spot whose window fits is found.
+    rng = np.random.default_rng(25)
+    for shape in ((8, 8), (16, 16), (40, 17), (17, 40), (12, 300), (300, 9)):
+        img = quantise(noise_frame(rng, shape, 20.0, 2.0))
+        bg = estimate_background(img, 256, 32)
+        assert bg.sigma == pytest.approx(np.sqrt(4.0 + 1 / 12), rel=0.5), shape
+        if min(shape) >= 17:
+            assert len(SpotDetector().detect(img)) == 0, shape
+        else:
+            try:
+                assert len(SpotDetector().detect(img)) == 0, shape
+            except DetectionError as e:
+                assert "exceeds the" in str(e)
+    fr = noise_frame(rng, (40, 17), 20.0, 2.0)
+    add_spots(fr, [[8.3, 20.6]], 1.2, 100.0)
+    d = SpotDetector().detect(quantise(fr))
+    assert len(d) == 1 and np.allclose(d.uv[0], [8.3, 20.6], atol=0.1)
+    with pytest.raises(DetectionError, match="2 px wide"):
+        estimate_background(np.zeros((5, 1), np.uint8), 256, 32)
+
+
 def test_isolated_hot_pixels_are_not_spots():
     rng = np.random.default_rng(6)
     fr = noise_frame(rng, (512, 512), 20.0, 2.0)

@@ -366,8 +366,20 @@ def estimate_background(
     level of each tile is the interquartile mean of its samples, an unbiased,
     non-integer level even for mono8 data (the false-alarm rate depends on the
     distance from background to threshold in sigma) and robust to the few
-    samples that fall on spots or glints.
+    samples that fall on spots or glints. A frame under 4 steps on a side
+    (128 px at the default 32, where a few samples would set the noise) is
+    sampled at a quarter of its smaller side instead, down to every pixel.
+
+    Raises:
+        DetectionError: the image is narrower than 2 pixels (no horizontal pairs).
     """
+    h, w = image.shape
+    if w < 2:
+        raise DetectionError(
+            f"spot: background sample needs a frame 2 px wide or more, got {w}x{h}"
+        )
+    if min(h, w - 1) < 4 * step:
+        step = max(1, min(h, w - 1) // 4)
     ts = max(1, tile // step)
     o = step // 2
     s1 = image[o::step, o + 1 :: step].astype(np.float32)

@@ -648,36 +648,39 @@ def _gaussian_centroid(
             w = w_table.take(n_half, axis=0)[None]  # (1, K, n): both axes
     else:
         sw2 = np.full(k, min(2.25, float(s2_max)))
-    for i in range(iterations):
-        if w is None and c is None:
-            w = np.exp(u2 * (neg_half / sw2)[:, None])[None]  # (1, K, n): both axes
-        elif w is None:
-            d = u - c[:, :, None]
-            d *= d
-            d *= (neg_half / sw2)[:, None]
-            w = np.exp(d, out=d)  # (2, K, n): column and row weights
-        # Separable weight: the x profile is the column sums weighted by the row
-        # weights (a product with the transposed window) and the y profile the
-        # row sums weighted by the column weights: one stacked matrix-vector
-        # product, then one matrix product gives every moment of every profile.
-        prof = np.matmul(pair, w[::-1, :, :, None])[..., 0]
-        prof *= w
-        total, first, second = np.dot(basis_t, prof.reshape(-1, n).T).reshape(3, 2, k)
-        m = first / total
-        if i == 0 and not fixed:
-            p2 = second / total - m * m
-            p2 = (p2[0] + p2[1]) * half_  # the mean of both axes
-            # Kept below sw^2 (a wider profile than the weight: no spot). No floor:
-            # any p^2 under 0.05 gives an s^2 under the floor s2_min (sw^2 >= 0.36).
-            p2 = np.minimum(p2, p2_frac * sw2)
-            s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), s2_min), s2_max)
-            step = (one + s2 / sw2) * (m if c is None else m - c)
-            c = step if c is None else c + step
-            sw2 = s2
-        else:
-            c = m + m if c is None else m + m - c
-        c = np.minimum(np.maximum(c, lo), hi)
-        w = None
+    # A window whose weighted sum is 0 (flat at its border's level) gives NaN
+    # offsets, refused by the validity test: no RuntimeWarning for them.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for i in range(iterations):
+            if w is None and c is None:
+                w = np.exp(u2 * (neg_half / sw2)[:, None])[None]  # (1, K, n): both axes
+            elif w is None:
+                d = u - c[:, :, None]
+                d *= d
+                d *= (neg_half / sw2)[:, None]
+                w = np.exp(d, out=d)  # (2, K, n): column and row weights
+            # Separable weight: the x profile is the column sums weighted by the row
+            # weights (a product with the transposed window) and the y profile the
+            # row sums weighted by the column weights: one stacked matrix-vector
+            # product, then one matrix product gives every moment of every profile.
+            prof = np.matmul(pair, w[::-1, :, :, None])[..., 0]
+            prof *= w
+            total, first, second = np.dot(basis_t, prof.reshape(-1, n).T).reshape(3, 2, k)
+            m = first / total
+            if i == 0 and not fixed:
+                p2 = second / total - m * m
+                p2 = (p2[0] + p2[1]) * half_  # the mean of both axes
+                # Kept below sw^2 (a wider profile than the weight: no spot). No floor:
+                # any p^2 under 0.05 gives an s^2 under the floor s2_min (sw^2 >= 0.36).
+                p2 = np.minimum(p2, p2_frac * sw2)
+                s2 = np.minimum(np.maximum(p2 * sw2 / (sw2 - p2), s2_min), s2_max)
+                step = (one + s2 / sw2) * (m if c is None else m - c)
+                c = step if c is None else c + step
+                sw2 = s2
+            else:
+                c = m + m if c is None else m + m - c
+            c = np.minimum(np.maximum(c, lo), hi)
+            w = None
     return (c if shift is None else c + shift), np.minimum.reduce(total, axis=0) > 0
 
 

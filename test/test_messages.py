@@ -161,6 +161,51 @@ def test_undecodable_compressed_image_is_an_error():
         M.image_from_msg(msg)
 
 
+@pytest.mark.parametrize("encoding", ["mono8", "bgr8", "bayer_rggb8"])
+@pytest.mark.parametrize("height,width", [(0, 0), (0, 8), (8, 0)])
+def test_image_without_pixels_is_an_error_for_every_encoding(encoding, height, width):
+    # A 0x0 bgr8 frame used to reach cv2.cvtColor and raise cv2.error; mono8 came
+    # back as an empty array.
+    msg = T.new(
+        "sensor_msgs/msg/Image", height=height, width=width, encoding=encoding, step=3 * width
+    )
+    with pytest.raises(M.MessageError, match=f"{height}x{width} has no pixels"):
+        M.image_from_msg(cdr(msg))
+
+
+def _png_claiming(width: int, height: int) -> bytes:
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        crc = zlib.crc32(kind + body) & 0xFFFFFFFF
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", crc)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    idat = chunk(b"IDAT", zlib.compress(bytes(100)))
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + idat + chunk(b"IEND", b"")
+
+
+def test_compressed_image_over_opencvs_pixel_limit_is_an_error():
+    # imdecode raises cv2.error (not None) for a header claiming 10^10 pixels.
+    msg = T.new(
+        "sensor_msgs/msg/CompressedImage",
+        format="png",
+        data=T.uint8_array(_png_claiming(100_000, 100_000)),
+    )
+    with pytest.raises(M.MessageError, match="does not decode.*CV_IO_MAX_IMAGE_PIXELS"):
+        M.image_from_msg(msg)
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.int32, np.float64])
+def test_colour_compressed_image_of_unsupported_pixel_type_is_an_error(dtype):
+    # cvtColor refuses these types with cv2.error; the type is checked before it.
+    ok, buf = cv2.imencode(".tiff", np.ones((6, 5, 3), dtype))
+    msg = T.new("sensor_msgs/msg/CompressedImage", format="tiff", data=T.uint8_array(buf))
+    with pytest.raises(M.MessageError, match=f"unsupported pixel type {np.dtype(dtype)}"):
+        M.image_from_msg(msg)
+
+
 # --------------------------------------------------------------------------- camera info
 
 

@@ -303,10 +303,12 @@ def image_from_msg(msg: Any) -> np.ndarray:
     """The grey image (H, W) uint8 or uint16 of a ``sensor_msgs/Image`` or ``CompressedImage``.
 
     Image: mono8/mono16 (either byte order, padded rows via ``step``); colour and
-    Bayer encodings are converted to grey. CompressedImage: PNG/JPEG/TIFF, plus
-    ``compressedDepth`` PNG (its 12-byte header is skipped). A mono8 Image with
-    unpadded rows comes back as a (read-only) view of the message's buffer, with no
-    copy. Raises :class:`MessageError` naming the encoding or the inconsistent field.
+    Bayer encodings are converted to grey. CompressedImage: PNG/JPEG/TIFF of 8- or
+    16-bit unsigned pixels, plus ``compressedDepth`` PNG (its 12-byte header is
+    skipped). A mono8 Image with unpadded rows comes back as a (read-only) view of
+    the message's buffer, with no copy. Raises :class:`MessageError` naming the
+    encoding or the inconsistent field, also for an image with no pixels and for
+    compressed data OpenCV refuses (corrupt, or larger than its pixel limit).
     """
     if hasattr(msg, "format") and not hasattr(msg, "encoding"):
         return _compressed_from_msg(msg)
@@ -323,6 +325,8 @@ def image_from_msg(msg: Any) -> np.ndarray:
             f"sensor_msgs/Image: unsupported encoding {encoding!r} "
             f"(supported: {', '.join(sorted(set(_MONO) | set(_COLOUR)))})"
         )
+    if height <= 0 or width <= 0:
+        raise MessageError(f"sensor_msgs/Image: height x width {height}x{width} has no pixels")
     itemsize = np.dtype(dtype).itemsize
     row = width * channels * itemsize
     data = _bytes_of(msg.data)
@@ -358,18 +362,35 @@ def _compressed_from_msg(msg: Any) -> np.ndarray:
         buf = buf[12:]
     if buf.size == 0:
         raise MessageError(f"sensor_msgs/CompressedImage ({fmt!r}): empty data")
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV's limit
+        raise MessageError(
+            f"sensor_msgs/CompressedImage ({fmt!r}): data does not decode as an image "
+            f"({_cv_reason(exc)})"
+        ) from None
     if img is None:
         raise MessageError(
             f"sensor_msgs/CompressedImage ({fmt!r}): data does not decode as an image"
         )
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    # Before any colour conversion: cvtColor itself refuses signed and float pixels.
     if img.dtype not in (np.uint8, np.uint16):
         raise MessageError(
             f"sensor_msgs/CompressedImage ({fmt!r}): unsupported pixel type {img.dtype}"
         )
+    if img.ndim == 3:
+        if img.shape[2] not in (3, 4):
+            raise MessageError(
+                f"sensor_msgs/CompressedImage ({fmt!r}): unsupported channel count {img.shape[2]}"
+            )
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
     return img
+
+
+def _cv_reason(exc: Exception) -> str:
+    # cv2.error text is "OpenCV(x) file:line: error: (-215:...) what in function 'f'".
+    text = str(exc).strip().splitlines()
+    return text[0].split(" error: ")[-1] if text else type(exc).__name__
 
 
 def _check_mono(img: np.ndarray, what: str) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import warnings
 
 import cv2
 import numpy as np
@@ -320,6 +321,43 @@ def test_missing_pointcloud_field_is_named():
     msg.fields = [f for f in msg.fields if f.name != "camera"]
     with pytest.raises(M.MessageError, match="/uav/observations: no field 'camera'"):
         M.observations_from_msg(msg)
+
+
+def test_corrupt_point_step_is_a_size_error_not_a_numpy_error():
+    # point_step 2**32 - 1 used to reach np.dtype ("integer won't fit into a C int").
+    msg = M.detections_to_msg(DetectionFrame("c", 1.0, Detections([[1.0, 2.0]], [1], [1])), "c", T)
+    msg.point_step = 2**32 - 1
+    with pytest.raises(M.MessageError, match="/c/detections: data has 16 bytes, too few"):
+        M.detections_from_msg(cdr(msg), "c")
+
+
+def test_detection_rows_with_a_non_finite_value_in_any_field_are_dropped():
+    cols = {"u": [1.0, 2.0, np.nan, 4.0], "v": [1.0, 2.0, 3.0, 4.0],
+            "area": [1.0, np.nan, 1.0, 1.0], "intensity": [5.0, 5.0, 5.0, np.inf]}  # fmt: skip
+    frame = M.detections_from_msg(cdr(M.pointcloud_to_msg(1.0, "c", cols, T)), "c")
+    np.testing.assert_array_equal(frame.uv, [[1.0, 1.0]])
+
+
+def test_observation_rows_with_unusable_group_or_camera_are_dropped_without_a_warning():
+    # NaN or 1e30 in an integer column used to be cast with a RuntimeWarning into garbage.
+    cols = {"group": [0.0, np.nan, 1e30, 1.0], "camera": [1.0, 0.0, 0.0, -np.inf],
+            "u": [5.0, 6.0, 7.0, 8.0], "v": [1.0, 2.0, 3.0, 4.0]}  # fmt: skip
+    msg = cdr(M.pointcloud_to_msg(2.0, "map", cols, T))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        obs = M.observations_from_msg(msg)
+    assert (obs.group.tolist(), obs.camera.tolist(), obs.uv.tolist()) == ([0], [1], [[5.0, 1.0]])
+
+
+def test_track_rows_with_a_non_finite_value_or_an_id_beyond_int64_are_dropped():
+    # A NaN id raised ValueError, an inf id OverflowError, out of tracks_from_msg.
+    cols = {"x": [1.0, 2.0, 3.0, np.nan], "y": [0.0] * 4, "z": [0.0] * 4,
+            "id": [np.nan, np.inf, 7.0, 8.0]}  # fmt: skip
+    tracks = M.tracks_from_msg(cdr(M.pointcloud_to_msg(2.0, "map", cols, T)), "/truth")
+    assert [(t.track_id, t.position[0]) for t in tracks.tracks] == [(7, 3.0)]
+    cols["id"] = [7.0, 2.0**63, -(2.0**64), 8.0]
+    tracks = M.tracks_from_msg(cdr(M.pointcloud_to_msg(2.0, "map", cols, T)), "/truth")
+    assert [t.track_id for t in tracks.tracks] == [7]
 
 
 def test_observations_round_trip():

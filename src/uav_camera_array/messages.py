@@ -614,9 +614,6 @@ def pointcloud_columns(
             raise MessageError(
                 f"{what}: field {n!r} at offset {int(f.offset)} does not fit point_step {step}"
             )
-    dtype = np.dtype(
-        {"names": list(names), "formats": formats, "offsets": offsets, "itemsize": step}
-    )
     height, width = int(msg.height), int(msg.width)
     n_points = height * width
     data = _bytes_of(msg.data)
@@ -628,6 +625,11 @@ def pointcloud_columns(
             f"{what}: data has {data.size} bytes, too few for {height}x{width} points of "
             f"point_step {step}, row_step {row_step}"
         )
+    # Only now that the data holds the points: NumPy cannot even describe a point
+    # of more than 2**31 - 1 bytes (a corrupt point_step), and need not.
+    dtype = np.dtype(
+        {"names": list(names), "formats": formats, "offsets": offsets, "itemsize": step}
+    )
     if row_step == width * step:
         packed = data[: n_points * step]
     else:
@@ -643,6 +645,25 @@ def pointcloud_columns(
     return out
 
 
+# Integer columns (ids, indices) travel as float32; beyond this they are no int64.
+_INT_LIMIT = 2.0**63
+
+
+def _good_rows(cols: Mapping[str, np.ndarray], integers: Sequence[str] = ()) -> np.ndarray:
+    """Rows whose every column is finite and whose ``integers`` columns fit an int64.
+
+    A corrupt value (NaN, inf) in any column makes the whole row unusable; dropping
+    it keeps the rest of the message and every later stage free of NaN.
+    """
+    values = list(cols.values())
+    keep = np.ones(values[0].shape[0] if values else 0, dtype=bool)
+    for col in values:
+        keep &= np.isfinite(col)
+    for name in integers:
+        keep &= np.abs(np.where(keep, cols[name], 0.0)) < _INT_LIMIT
+    return keep
+
+
 def detections_to_msg(frame: DetectionFrame, frame_id: str, types: MessageTypes) -> Any:
     """``/<camera>/detections``: PointCloud2 float32 ``u v area intensity``, stamp = exposure time."""
     d = frame.detections
@@ -654,7 +675,8 @@ def detections_from_msg(msg: Any, camera: str) -> DetectionFrame:
     """:class:`DetectionFrame` of camera ``camera`` from a detections PointCloud2.
 
     ``u v`` are required; ``area`` defaults to 1 and ``intensity`` to 0 if absent.
-    Rows with non-finite ``u``/``v`` are dropped. Raises :class:`MessageError`.
+    Rows with a non-finite value in any of these fields are dropped. Raises
+    :class:`MessageError`.
     """
     what = f"/{camera}/detections"
     have = {str(f.name) for f in msg.fields}
@@ -664,7 +686,7 @@ def detections_from_msg(msg: Any, camera: str) -> DetectionFrame:
     area = cols.get("area", np.ones(n))
     inten = cols.get("intensity", np.zeros(n))
     uv = np.column_stack([cols["u"], cols["v"]])
-    keep = np.isfinite(uv).all(axis=1)
+    keep = _good_rows({"u": cols["u"], "v": cols["v"], "area": area, "intensity": inten})
     return DetectionFrame(
         camera, stamp_from_msg(msg.header), Detections(uv[keep], area[keep], inten[keep])
     )
@@ -677,8 +699,13 @@ def observations_to_msg(obs: Observations, types: MessageTypes, frame_id: str = 
 
 
 def observations_from_msg(msg: Any) -> Observations:
-    """:class:`Observations` from a ``/uav/observations`` PointCloud2. Raises :class:`MessageError`."""
+    """:class:`Observations` from a ``/uav/observations`` PointCloud2. Raises :class:`MessageError`.
+
+    Rows with a non-finite value, or a ``group``/``camera`` beyond int64, are dropped.
+    """
     cols = pointcloud_columns(msg, OBSERVATION_FIELDS, "/uav/observations")
+    keep = _good_rows(cols, ("group", "camera"))
+    cols = {n: c[keep] for n, c in cols.items()}
     uv = np.column_stack([cols["u"], cols["v"]])
     return Observations(
         stamp_from_msg(msg.header),
@@ -708,11 +735,14 @@ def tracks_from_msg(msg: Any, topic: str = "/uav/tracks") -> TrackSet:
     """:class:`TrackSet` from a tracks PointCloud2; covariance rebuilt isotropic from ``sigma``.
 
     Velocity columns and ``sigma`` default to 0 when absent (e.g. bare ground truth).
-    Raises :class:`MessageError` naming ``topic`` and the missing field.
+    Rows with a non-finite value, or an ``id`` beyond int64, are dropped. Raises
+    :class:`MessageError` naming ``topic`` and the missing field.
     """
     have = {str(f.name) for f in msg.fields}
     names = [n for n in TRACK_FIELDS if n in have or n in ("x", "y", "z", "id")]
     cols = pointcloud_columns(msg, names, topic)
+    keep = _good_rows(cols, ("id",))
+    cols = {n: c[keep] for n, c in cols.items()}
     stamp = stamp_from_msg(msg.header)
     n = cols["x"].shape[0]
     zeros = np.zeros(n)

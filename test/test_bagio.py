@@ -118,6 +118,21 @@ def test_bag_is_finalised_when_the_writing_code_raises(tmp_path):
         assert [m.stamp for m in bag.messages()] == [1.0, 1.1]
 
 
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), 1e30])
+def test_unwritable_log_time_is_refused_and_the_bag_keeps_what_was_written(tmp_path, storage, bad):
+    # A negative stamp made the MCAP writer raise OverflowError and then fail to
+    # finalise, losing the whole bag; NaN/inf raised ValueError/OverflowError.
+    path = tmp_path / "bag"
+    with BagWriter(path, storage=storage) as bag:
+        bag.write("/cam0/image_raw/compressed", image(1.0), 1.0)
+        with pytest.raises(BagError, match=r"topic /cam0/image_raw/compressed: log time .* >= 0"):
+            bag.write("/cam0/image_raw/compressed", image(2.0), bad)
+        bag.write("/cam0/image_raw/compressed", image(3.0), 3.0)
+    with BagReader(path) as bag:
+        assert [m.stamp for m in bag.messages()] == [1.0, 3.0]
+
+
 def test_missing_bag_is_an_error_naming_the_path(tmp_path):
     with pytest.raises(BagError, match="nothing_here: no such bag"):
         BagReader(tmp_path / "nothing_here").open()

@@ -10,6 +10,7 @@ writing code raises, so whatever was written stays readable.
 
 from __future__ import annotations
 
+import math
 import sqlite3
 import struct
 from collections.abc import Iterable, Iterator
@@ -343,6 +344,10 @@ def default_qos(topic: str, msgtype: str) -> str:
     return "reliable"
 
 
+# Log times are stored as integer nanoseconds (uint64 in MCAP, int64 in sqlite3).
+_MAX_LOG_TIME_S = 2**63 / 1e9
+
+
 class BagWriter:
     """``with BagWriter(path) as bag: bag.add_topic(t, type); bag.write(t, msg, stamp)``.
 
@@ -422,9 +427,19 @@ class BagWriter:
         """Write ``msg`` on ``topic`` with log time ``stamp`` (s).
 
         A message object on a topic not yet added registers it with its own type
-        and the default QoS. Raises :class:`BagError`.
+        and the default QoS. Raises :class:`BagError`, also for a ``stamp`` that is
+        not a finite time in [0, 2**63 ns) (rosbag2 log times are unsigned 64-bit):
+        refused before it reaches the storage, which cannot be finalised after one.
         """
         self._require_open()
+        try:
+            seconds = float(stamp)
+        except (TypeError, ValueError):
+            seconds = math.nan
+        if not 0 <= seconds < _MAX_LOG_TIME_S:  # also false for NaN
+            raise BagError(
+                f"{self.path}: topic {topic}: log time {stamp!r} s is not a finite time >= 0"
+            )
         msgtype = getattr(msg, "__msgtype__", None)
         if topic not in self._connections:
             if msgtype is None:

@@ -73,12 +73,14 @@ def write_flight(
     image_rig: Rig | None = None,
     garbage_at: tuple[int, ...] = (),
     extra_topic: bool = False,
+    before_zero_at: tuple[int, ...] = (),
 ) -> tuple[Path, Path]:
     """A simulated flight: ``root/bag`` (images + /ground_truth/tracks) and ``root/calib``.
 
     ``image_rig``: render with other intrinsics than calibrated (size mismatch);
     ``garbage_at``: frame indices at which cam0 gets bytes that are not an Image;
-    ``extra_topic``: also record a topic the pipeline does not know.
+    ``extra_topic``: also record a topic the pipeline does not know;
+    ``before_zero_at``: frame indices at which cam0's header stamp has sec = -2.
     """
     rig = rig_of()
     save_rig(root / "calib", rig)
@@ -114,11 +116,10 @@ def write_flight(
                 uvs = cam.project(_pos_at(cam_stamp - T0))
                 img = render(rng, uvs, w, h)
                 build = messages.compressed_image_to_msg if compressed else messages.image_to_msg
-                bag.write(
-                    f"/{cam.name}{suffix}",
-                    build(img, cam_stamp, f"{cam.name}_optical", types),
-                    cam_stamp,
-                )
+                msg = build(img, cam_stamp, f"{cam.name}_optical", types)
+                if k in before_zero_at and i == 0:
+                    msg.header.stamp.sec = -2
+                bag.write(f"/{cam.name}{suffix}", msg, cam_stamp)
     return root / "bag", root / "calib"
 
 
@@ -235,6 +236,38 @@ def test_a_message_that_does_not_deserialize_is_skipped_and_counted(tmp_path):
     assert result.report["counts"]["frames"]["cam0"] == 20 - 2
     assert result.report["drops"]["unknown_topics"] == {"/rosout_like": 20}
     assert any("/rosout_like" in w for w in result.report["warnings"])
+
+
+def test_frames_stamped_before_time_zero_are_skipped_and_the_replay_carries_on(tmp_path):
+    # A negative header stamp reached detections_to_msg (MessageError out of the
+    # detector lane) and killed the replay; now the record is skipped by topic.
+    bag, calib = write_flight(tmp_path, seconds=1.0, before_zero_at=(4, 9))
+    result = replay(bag, calib, tmp_path / "out", progress=False)
+    assert result.report["status"] == "ok"
+    assert result.report["drops"]["undeserializable_messages"] == 2
+    assert result.report["counts"]["frames"] == {"cam0": 18, "cam1": 20, "cam2": 20}
+    skipped = [w for w in result.report["warnings"] if "before time 0" in w]
+    assert len(skipped) == 2 and all(
+        "/cam0/image_raw/compressed: message skipped: header stamp -1." in w for w in skipped
+    )
+    assert result.report["counts"]["track_rows"] > 0
+
+
+def test_an_undecodable_frame_is_reported_with_its_topic(tmp_path):
+    bag, calib = write_flight(tmp_path, seconds=0.5, compressed=False)
+    types = messages.rosbags_types()
+    # Append a 0x0 colour frame for cam1 (once cv2.error out of the lane) to the bag.
+    again = tmp_path / "again"
+    with BagReader(bag) as src, BagWriter(again) as dst:
+        for m in src.messages():
+            dst.write(m.topic, m.msg, m.log_time * 1e-9)
+        hdr = messages.header_to_msg(T0 + 0.5, "cam1_optical", types)
+        empty = types.new("sensor_msgs/msg/Image", header=hdr, encoding="bgr8")
+        dst.write("/cam1/image_raw", empty, T0 + 0.5)
+    result = replay(again, calib, tmp_path / "out", progress=False)
+    assert result.report["drops"]["image_decode_failed"] == {"cam1": 1}
+    [warning] = [w for w in result.report["warnings"] if "no pixels" in w]
+    assert f"{again}: /cam1/image_raw: sensor_msgs/Image: height x width 0x0" in warning
 
 
 def test_missing_bag_is_a_one_line_error(tmp_path, flight):

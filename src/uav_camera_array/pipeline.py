@@ -980,7 +980,11 @@ class _ReplayRun:
             for m in _prefetch(reader.messages(raw=True), PREFETCH):
                 read.add(time.perf_counter() - t_read)
                 stats.messages[m.topic] += 1
-                if m.topic in plan.images:
+                if not m.stamp >= 0:
+                    # ROS time starts at 0; the nodes cannot stamp their outputs
+                    # earlier, and a bag cannot record them (unsigned log times).
+                    self._bad_message(m.topic, f"header stamp {m.stamp!r} s is before time 0")
+                elif m.topic in plan.images:
                     stats.stamp(m.stamp)
                     self.now = max(self.now, m.stamp)
                     for fr in lanes.submit(plan.images[m.topic], m.stamp, m.msg, m.msgtype):
@@ -1047,8 +1051,11 @@ class _ReplayRun:
         if result.problem is not None:
             counter = stats.size_mismatch if result.problem == "size" else stats.decode_failed
             if result.message:
+                # The decoder's reason names the message type, not where it came from.
+                topic = self._image_topic[result.camera]
                 stats.warn(
-                    f"{_one_line_text(result.message)} (such frames are skipped and counted)"
+                    f"{self.bag}: {topic}: {_one_line_text(result.message)} "
+                    "(such frames are skipped and counted)"
                 )
             counter[result.camera] += 1
             return

@@ -133,6 +133,23 @@ def test_unwritable_log_time_is_refused_and_the_bag_keeps_what_was_written(tmp_p
         assert [m.stamp for m in bag.messages()] == [1.0, 3.0]
 
 
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_infinite_read_bounds_are_no_bounds_and_a_nan_bound_is_named(tmp_path, storage):
+    # stop=inf raised OverflowError and start=nan ValueError from seconds_to_ns; a
+    # bound beyond int64 nanoseconds (1e12 s) raised OverflowError from sqlite3.
+    path = tmp_path / "bag"
+    with BagWriter(path, storage=storage) as bag:
+        for t in (1.0, 2.0, 3.0):
+            bag.write("/cam0/image_raw/compressed", image(t), t)
+    with BagReader(path) as bag:
+        assert [m.stamp for m in bag.messages(start=-np.inf, stop=np.inf)] == [1.0, 2.0, 3.0]
+        assert [m.stamp for m in bag.messages(start=2.0, stop=np.inf)] == [2.0, 3.0]
+        assert list(bag.messages(start=np.inf)) == [] == list(bag.messages(start=1e12))
+        assert [m.stamp for m in bag.messages(start=-1e12, stop=1e12)] == [1.0, 2.0, 3.0]
+        with pytest.raises(BagError, match="stop time nan is not a number"):
+            list(bag.messages(stop=np.nan))
+
+
 def test_missing_bag_is_an_error_naming_the_path(tmp_path):
     with pytest.raises(BagError, match="nothing_here: no such bag"):
         BagReader(tmp_path / "nothing_here").open()

@@ -322,14 +322,14 @@ def test_bag_round_trip_survives_bad_stamps_and_garbage_records(tmp_path, strict
     rng = np.random.default_rng(19)
     for storage in ("mcap", "sqlite3"):
         path = tmp_path / storage
-        written, garbage = [], 0
+        written, garbage = [], []
         with BagWriter(path, storage=storage) as bag:
             bag.add_topic("/cam0/image_raw/compressed", "sensor_msgs/msg/CompressedImage")
             for i in range(40):
                 stamp = float(rng.choice([i * 0.1, -0.5, np.nan, np.inf, 1e12, 2.0**64]))
                 if rng.random() < 0.25:
                     bag.write("/cam0/image_raw/compressed", random_bytes(rng), i * 0.1)
-                    garbage += 1
+                    garbage.append(M.seconds_to_ns(i * 0.1))
                     continue
                 try:
                     bag.write("/cam0/image_raw/compressed", random_compressed_msg(rng, i), stamp)
@@ -340,9 +340,19 @@ def test_bag_round_trip_survives_bad_stamps_and_garbage_records(tmp_path, strict
         with BagReader(path) as bag:
             got = [m.log_time for m in bag.messages()]
             assert sorted(got) == sorted(written)
-            assert bag.stats.skipped == garbage
+            assert bag.stats.skipped == len(garbage)
         with BagReader(path) as bag:  # raw records: stamps read from the CDR header
             assert all(np.isfinite(m.stamp) for m in bag.messages(raw=True))
+            for _ in range(6):
+                lo, hi = rng.choice([-np.inf, 0.0, 1.5, 3.0, 1e12, np.inf, np.nan], 2)
+                try:
+                    got = [m.log_time for m in bag.messages(raw=True, start=lo, stop=hi)]
+                except BagError as exc:
+                    assert np.isnan([lo, hi]).any() and "is not a number" in str(exc)
+                    continue
+                # rosbags: start inclusive, stop exclusive
+                every = written + garbage
+                assert got == sorted(ns for ns in every if lo * 1e9 <= ns < hi * 1e9)
 
 
 # --------------------------------------------------------------------------- replay

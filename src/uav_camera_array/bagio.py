@@ -89,6 +89,9 @@ _STORAGE_ERRORS: tuple[type[BaseException], ...] = (
 )
 
 
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+
+
 class BagReader:
     """``with BagReader(path, topics) as bag: for m in bag.messages(): ...``.
 
@@ -210,14 +213,14 @@ class BagReader:
         ``raw=True`` yields the CDR bytes instead (decode them later, e.g. in a
         worker, with :meth:`deserialize`); ``stamp`` is still the header stamp,
         read from the fixed CDR position for header-first types. ``start``/``stop``
-        bound the log time (s). Messages that fail to deserialise are skipped and
-        counted in :attr:`stats`. Raises :class:`BagError` if the file is damaged.
+        bound the log time (s; an infinite bound is no bound). Messages that fail to
+        deserialise are skipped and counted in :attr:`stats`. Raises
+        :class:`BagError` if the file is damaged or a bound is NaN.
         """
         reader = self._require_open()
+        start_ns, stop_ns = self._bound_ns(start, "start"), self._bound_ns(stop, "stop")
         if not self._connections:
             return
-        start_ns = None if start is None else seconds_to_ns(start)
-        stop_ns = None if stop is None else seconds_to_ns(stop)
         stream = reader.messages(connections=self._connections, start=start_ns, stop=stop_ns)
         while True:
             try:
@@ -255,6 +258,16 @@ class BagReader:
                 stamp = int(log_time) / 1_000_000_000
             self.stats.messages += 1
             yield BagMessage(topic, msgtype, stamp, int(log_time), msg)
+
+    def _bound_ns(self, t: float | None, name: str) -> int | None:
+        if t is None:
+            return None
+        if math.isnan(t):
+            raise BagError(f"{self.path}: {name} time {t!r} is not a number")
+        if math.isinf(t):
+            return _INT64_MAX if t > 0 else _INT64_MIN
+        # Clamped: sqlite3 compares in int64 and refuses larger integers.
+        return min(max(seconds_to_ns(t), _INT64_MIN), _INT64_MAX)
 
     def deserialize(self, data: bytes | memoryview, msgtype: str) -> Any:
         """Deserialise raw CDR bytes of ``msgtype`` with this bag's type definitions.

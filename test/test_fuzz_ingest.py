@@ -49,6 +49,15 @@ def strict():
             logging.disable(logging.NOTSET)
 
 
+def strict_json(path):
+    """The JSON document at ``path``; NaN/Infinity (not JSON) raise."""
+
+    def refuse(name):
+        raise ValueError(f"{path}: {name} is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
 def cdr(msg):
     return STORE.deserialize_cdr(bytes(STORE.serialize_cdr(msg, msg.__msgtype__)), msg.__msgtype__)
 
@@ -468,7 +477,7 @@ def test_replay_of_an_image_bag_with_bad_records_skips_them_and_carries_on(
         assert "\n" not in w
         if "skipped" in w:
             assert str(tmp_path / "bag") in w and ("/cam" in w or "/ground_truth" in w), w
-    assert json.loads((tmp_path / "out" / "report.json").read_text())["status"] == "ok"
+    assert strict_json(tmp_path / "out" / "report.json")["status"] == "ok"
     tracks = np.loadtxt(tmp_path / "out" / "tracks.csv", delimiter=",", skiprows=1, ndmin=2)
     assert np.isfinite(tracks).all()
     with BagReader(tmp_path / "out" / "bag") as out:
@@ -515,6 +524,7 @@ def test_replay_of_a_detections_bag_with_bad_records_skips_them_and_carries_on(
     )
     assert counted == 90
     assert report["counts"]["track_rows"] > 0
+    assert strict_json(tmp_path / "out" / "report.json")["status"] == "ok"
     frames = list(read_detections(tmp_path / "out" / "detections.csv"))
     assert len(frames) == sum(report["counts"]["frames"].values())
     for frame in frames:

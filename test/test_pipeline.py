@@ -270,6 +270,24 @@ def test_an_undecodable_frame_is_reported_with_its_topic(tmp_path):
     assert f"{again}: /cam1/image_raw: sensor_msgs/Image: height x width 0x0" in warning
 
 
+def test_report_of_a_replay_without_a_usable_frame_is_strict_json(tmp_path):
+    # Every frame has the wrong size: no tracks, so the evaluation's RMSE is NaN,
+    # which report.json held as a bare NaN token (not JSON); now it is null.
+    calibrated = rig_of()
+    small = Rig([Camera(c.name, Intrinsics.create(32, 24, 26.0, name=c.name), c.pose)
+                 for c in calibrated.cameras])  # fmt: skip
+    bag, calib = write_flight(tmp_path, seconds=0.5, image_rig=small)
+    result = replay(bag, calib, tmp_path / "out", progress=False, plots=False)
+    assert result.report["counts"]["track_rows"] == 0
+    assert np.isnan(result.report["evaluation"]["rmse_3d"])
+
+    def no_constants(name):
+        raise ValueError(f"{name} in report.json")
+
+    report = json.loads((tmp_path / "out" / "report.json").read_text(), parse_constant=no_constants)
+    assert report["evaluation"]["rmse_3d"] is None and report["evaluation"]["matches"] == 0
+
+
 def test_missing_bag_is_a_one_line_error(tmp_path, flight):
     _, calib = flight
     with pytest.raises(ReplayError, match=r"nope: no such rosbag2") as info:

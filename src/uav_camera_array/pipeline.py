@@ -1251,17 +1251,25 @@ def _evaluate_into(result, truth_rows, track_rows, truth_csv, plots, stats) -> N
 
 def _write_report(path: Path, report: dict[str, Any]) -> None:
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    tmp.write_text(json.dumps(_json_ready(report), indent=2, allow_nan=False) + "\n")
     tmp.replace(path)
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
+def _json_ready(obj: Any) -> Any:
+    """A copy JSON can hold: NumPy values as Python ones, NaN/inf as null (JSON has no
+    NaN; e.g. the RMSE of an evaluation without a single match), other objects as text."""
+    if isinstance(obj, Mapping):
+        return {str(k): _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_ready(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
+        return _json_ready(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, str | int | bool):
+        return obj
     return str(obj)
 
 

@@ -3,6 +3,8 @@ and the round trips every stage relies on (project <-> bearings, world <-> camer
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
@@ -421,3 +423,40 @@ def test_project_matches_opencv_for_random_coefficients(model):
         np.testing.assert_allclose(
             cam.bearings(cam.project(Xw)), geometry.unit(Xc), rtol=0, atol=1e-11
         )
+
+
+# --------------------------------------------------------------------------- non-finite input
+
+
+@pytest.mark.parametrize("model", ["plumb_bob", "equidistant"])
+def test_an_infinite_or_overflowing_pixel_has_a_nan_ray_without_a_warning(model):
+    from uav_camera_array.camera import CameraBank
+
+    intr = Intrinsics.create(640, 480, 500.0, model=model)
+    cam = Camera("c", intr, Pose.look_at([0, 0, 0], [0, 0, 10]))
+    bank = CameraBank([cam, cam.with_pose(Pose([1.0, 0, 0], cam.pose.rotation))])
+    uv = np.array([[np.inf, 1.0], [np.nan, np.inf], [1e160, 5.0], [1e300, -1e300], [100.0, 50.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        got = [cam.bearings(uv), cam.rays(uv)[1], bank.bearings(np.zeros(5, int), uv)]
+        got.append(bank.rays(np.zeros(5, int), uv))
+    for b in got:
+        # Whole rows of NaN (formerly (0, 0, 0) or half-NaN rays, and RuntimeWarnings).
+        assert np.isnan(b[:4]).all()
+        np.testing.assert_allclose(np.linalg.norm(b[4]), 1.0)
+
+
+def test_points_at_infinity_and_overflowing_projections_give_no_warning():
+    from uav_camera_array.camera import CameraBank
+
+    intr = Intrinsics.create(640, 480, 500.0, D=[-0.3, 0.1, 0.0, 0.0, -0.02])
+    cam = Camera("c", intr, Pose.look_at([0, 0, 0], [0, 0, 10]))
+    X = np.array([[np.inf, 0.0, 1.0], [1e200, 0.0, 1e-100], [0.0, 0.0, 10.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        uv = cam.project(X)
+        uvj, _, _ = cam.project_jacobian(X)
+        uvb, _ = CameraBank([cam]).project_jacobian(np.zeros(3, int), X)
+    for u in (uv, uvj, uvb):
+        assert not np.isfinite(u[:2]).all(axis=1).any()
+        np.testing.assert_allclose(u[2], [319.5, 239.5])

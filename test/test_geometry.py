@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -104,3 +106,12 @@ def test_unit_turns_zero_vectors_into_nan():
     out = geometry.unit([[3.0, 4.0, 0.0], [0.0, 0.0, 0.0]])
     np.testing.assert_allclose(out[0], [0.6, 0.8, 0.0])
     assert np.all(np.isnan(out[1]))
+
+
+def test_unit_of_an_infinite_or_overflowing_vector_is_a_nan_row_without_a_warning():
+    v = np.array([[np.inf, 1.0, 0.0], [1e200, 1e200, 0.0], [3.0, 4.0, 0.0], [0.0, 0.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        u = geometry.unit(v)
+    assert np.isnan(u[[0, 1, 3]]).all()  # (the first was [nan, 0, 0])
+    np.testing.assert_array_equal(u[2], [0.6, 0.8, 0.0])

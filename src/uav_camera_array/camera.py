@@ -394,7 +394,8 @@ class Camera:
             CameraError: if the input is not (N, 3).
         """
         X = _points(points_world, 3, f"{self.name}: world_to_camera")
-        return (X - self.pose.position) @ self.pose.rotation
+        with np.errstate(invalid="ignore"):  # (inf * 0 of a point at infinity: NaN)
+            return (X - self.pose.position) @ self.pose.rotation
 
     def camera_to_world(self, points_camera: np.ndarray) -> np.ndarray:
         """(N, 3) optical-frame points to the world frame: ``R X + C``.
@@ -452,18 +453,30 @@ class Camera:
         Xw = _points(points_world, 3, f"{self.name}: project_jacobian")
         R = self.pose.rotation
         d = Xw - self.pose.position
-        uv, Jc = self._project(d @ R, jacobian=True)
-        assert Jc is not None
-        n = Xw.shape[0]
-        J_point = (Jc.reshape(2 * n, 3) @ R.T).reshape(n, 2, 3)  # one GEMM, not N small ones
-        # X_cam(dtheta) = R^T exp(-[dtheta]x) d  ->  d X_cam / d dtheta = R^T [d]x, and a
-        # row vector a times [d]x is a x d.
-        a0, a1, a2 = J_point[:, :, 0], J_point[:, :, 1], J_point[:, :, 2]
-        d0, d1, d2 = d[:, 0:1], d[:, 1:2], d[:, 2:3]
-        J_rot = np.stack([a1 * d2 - a2 * d1, a2 * d0 - a0 * d2, a0 * d1 - a1 * d0], axis=2)
+        # (A point at infinity, or one whose projection overflows: inf * 0 is NaN.)
+        with np.errstate(invalid="ignore", over="ignore"):
+            uv, Jc = self._project(d @ R, jacobian=True)
+            assert Jc is not None
+            n = Xw.shape[0]
+            # One GEMM, not N small ones.
+            J_point = (Jc.reshape(2 * n, 3) @ R.T).reshape(n, 2, 3)
+            # X_cam(dtheta) = R^T exp(-[dtheta]x) d  ->  d X_cam / d dtheta = R^T [d]x, and
+            # a row vector a times [d]x is a x d.
+            a0, a1, a2 = J_point[:, :, 0], J_point[:, :, 1], J_point[:, :, 2]
+            d0, d1, d2 = d[:, 0:1], d[:, 1:2], d[:, 2:3]
+            J_rot = np.stack([a1 * d2 - a2 * d1, a2 * d0 - a0 * d2, a0 * d1 - a1 * d0], axis=2)
         return uv, J_point, np.concatenate([J_rot, -J_point], axis=2)
 
     def _project(self, Xc: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        # (A point next to the camera's plane, far off the image, can overflow the
+        # distortion polynomial or the pixel scaling: an infinite or NaN pixel and
+        # Jacobian, without a warning.)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._project_model(Xc, jacobian)
+
+    def _project_model(
+        self, Xc: np.ndarray, jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         intr = self.intrinsics
         X, Y, Z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -546,7 +559,11 @@ class Camera:
         """Raw pixels to distorted normalised coordinates: K^-1 (u, v, 1)."""
         intr = self.intrinsics
         yd = (uv[:, 1] - intr.cy) / intr.fy
-        xd = (uv[:, 0] - intr.cx - intr.skew * yd) / intr.fx
+        if not intr.skew:
+            # (No 0 * yd term: it is NaN, with a RuntimeWarning, for an infinite pixel.)
+            return (uv[:, 0] - intr.cx) / intr.fx, yd
+        with np.errstate(invalid="ignore"):  # (inf - inf of an infinite pixel: NaN)
+            xd = (uv[:, 0] - intr.cx - intr.skew * yd) / intr.fx
         return xd, yd
 
     def _undistort_pinhole(self, xd: np.ndarray, yd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -788,14 +805,25 @@ class CameraBank:
         c = cam[rows]
         # (take: the same gathers as indexing, without its per-call overhead)
         yd = (uv[rows, 1] - self.cy.take(c)) / self.fy.take(c)
-        xd = (uv[rows, 0] - self.cx.take(c) - self.skew.take(c) * yd) / self.fx.take(c)
+        if self.any_skew:
+            with np.errstate(invalid="ignore"):  # (inf - inf of an infinite pixel: NaN)
+                xd = (uv[rows, 0] - self.cx.take(c) - self.skew.take(c) * yd) / self.fx.take(c)
+        else:
+            # (No 0 * yd term: it is NaN, with a RuntimeWarning, for an infinite pixel.)
+            xd = (uv[rows, 0] - self.cx.take(c)) / self.fx.take(c)
         if self.distorted:
             x, y = _undistort_pinhole_rows(self.radial8[:, c], xd, yd, self.rational)
         else:
             x, y = xd, yd
         # geometry.unit of (x, y, 1), written out per component (its norm is >= 1).
-        n = np.sqrt(x * x + y * y + 1.0)
-        b = np.stack([x / n, y / n, 1.0 / n], axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            n = np.sqrt(x * x + y * y + 1.0)
+            b = np.stack([x / n, y / n, 1.0 / n], axis=1)
+        far = ~(n < np.inf)
+        if far.any():
+            # An infinite pixel, or one so far off that |(x, y)|^2 overflows: no ray
+            # (NaN, as the pixels a distorted model cannot undistort), not (0, 0, 0).
+            b[far] = np.nan
         if not self.any_fisheye:
             return b
         out[rows] = b
@@ -816,7 +844,13 @@ class CameraBank:
             Q = self.RKinv.take(cam, axis=0)
             h = np.einsum("lij,lj->li", Q[:, :, :2], uv) + Q[:, :, 2]
             # (R^T h = K^-1 (u, v, 1) has third component 1, so |h| >= 1: no zero division.)
-            return h / np.sqrt(np.einsum("ij,ij->i", h, h))[:, None]
+            with np.errstate(over="ignore", invalid="ignore"):
+                n = np.sqrt(np.einsum("ij,ij->i", h, h))
+                d = h / n[:, None]
+            far = ~(n < np.inf)
+            if far.any():
+                d[far] = np.nan  # (as in bearings: an infinite or overflowing pixel has no ray)
+            return d
         b = self.bearings(cam, uv)
         R = self.R.take(cam, axis=0)
         return b[:, 0, None] * R[:, :, 0] + b[:, 1, None] * R[:, :, 1] + b[:, 2, None] * R[:, :, 2]
@@ -830,6 +864,13 @@ class CameraBank:
         where undefined. Raises nothing: shapes are not checked (a hot path; the
         callers validate their input once).
         """
+        # (As Camera._project: an overflow is an infinite or NaN pixel, without a warning.)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._project_jacobian(cam, points_world)
+
+    def _project_jacobian(
+        self, cam: np.ndarray, points_world: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         cam = np.asarray(cam, np.int64)
         M = cam.shape[0]
         R = self.R[cam]

@@ -42,11 +42,13 @@ def skew(v: np.ndarray | Sequence[float]) -> np.ndarray:
 
 
 def unit(v: np.ndarray | Sequence[float], axis: int = -1) -> np.ndarray:
-    """``v`` scaled to unit length along ``axis``; zero vectors become NaN."""
+    """``v`` scaled to unit length along ``axis``; zero vectors become NaN, and so do
+    vectors with a non-finite or overflowing length (no half-NaN rows)."""
     v = np.asarray(v, dtype=np.float64)
-    n = np.linalg.norm(v, axis=axis, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 0, v / np.where(n > 0, n, 1.0), np.nan)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        n = np.linalg.norm(v, axis=axis, keepdims=True)
+        ok = (n > 0) & (n < np.inf)
+        return np.where(ok, v / np.where(ok, n, 1.0), np.nan)
 
 
 def rotvec_to_matrix(rotvec: np.ndarray | Sequence[float]) -> np.ndarray:

@@ -8,6 +8,8 @@ epipolar plane, times the focal length.
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
@@ -136,3 +138,18 @@ def test_cameras_sharing_a_centre_have_no_epipolar_geometry():
         fundamental_matrix(a, b)
     with pytest.raises(EpipolarError, match="a and b"):
         epipolar_error(a, np.zeros((1, 2)), b, np.zeros((1, 2)))
+
+
+def test_infinite_and_huge_pixels_give_no_warning_and_no_finite_error():
+    intr = Intrinsics.create(640, 480, 500.0)
+    a = Camera("a", intr, Pose.look_at([0, 0, 0], [0, 0, 10]))
+    b = Camera("b", intr, Pose.look_at([2.0, 0, 0], [0, 0, 10]))
+    uv = np.array([[np.inf, -np.inf], [np.nan, 1.0], [1e300, -1e300], [320.0, 240.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        e = epipolar_error(a, uv, b, uv)
+        h = undistorted_pixels(a, uv)
+    # NaN or infinite for the non-finite pixels, far beyond any gate for the huge one.
+    assert not np.isfinite(e[:2]).any() and not np.isfinite(e[:, :2]).any()
+    assert not (e[2] < 1e6).any() and not (e[:, 2] < 1e6).any()
+    assert np.isfinite(e[3, 3]) and np.isnan(h[0]).any()

@@ -84,7 +84,8 @@ def undistorted_pixels(cam: Camera, uv: np.ndarray) -> np.ndarray:
     """
     xy = cam.normalized(uv)
     h = np.concatenate([xy, np.ones((xy.shape[0], 1))], axis=1)
-    return h @ cam.intrinsics.K.T
+    with np.errstate(invalid="ignore"):  # (inf * 0 of an infinite pixel: NaN)
+        return h @ cam.intrinsics.K.T
 
 
 def epipolar_error(cam_a: Camera, uv_a: np.ndarray, cam_b: Camera, uv_b: np.ndarray) -> np.ndarray:
@@ -93,7 +94,8 @@ def epipolar_error(cam_a: Camera, uv_a: np.ndarray, cam_b: Camera, uv_b: np.ndar
     Entry ``[i, j]`` is ``d(x_a_i, F^T x_b_j) + d(x_b_j, F x_a_i)`` for raw pixels
     ``uv_a`` (Na, 2) of ``cam_a`` and ``uv_b`` (Nb, 2) of ``cam_b``; bearing-based when
     either camera is a fisheye (see the module docstring). NaN for a pixel that
-    does not undistort.
+    does not undistort; infinite for a pinhole pixel at the other camera's epipole
+    (no epipolar line) or so far off the image that the products overflow.
 
     Raises:
         EpipolarError: if the cameras share an optical centre.
@@ -104,10 +106,12 @@ def epipolar_error(cam_a: Camera, uv_a: np.ndarray, cam_b: Camera, uv_b: np.ndar
         F = fundamental_matrix(cam_a, cam_b)
         xa = undistorted_pixels(cam_a, uv_a)
         xb = undistorted_pixels(cam_b, uv_b)
-        lines_b = xa @ F.T  # (Na, 3): F x_a, lines in image b
-        lines_a = xb @ F  # (Nb, 3): F^T x_b, lines in image a
-        algebraic = np.abs(lines_b @ xb.T)  # (Na, Nb): |x_b^T F x_a|
-        with np.errstate(invalid="ignore", divide="ignore"):
+        # (An infinite pixel's row is NaN once multiplied by a zero of F; one of
+        # 1e150 px or more overflows to an infinite error.)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            lines_b = xa @ F.T  # (Na, 3): F x_a, lines in image b
+            lines_a = xb @ F  # (Nb, 3): F^T x_b, lines in image a
+            algebraic = np.abs(lines_b @ xb.T)  # (Na, Nb): |x_b^T F x_a|
             d_b = algebraic / np.hypot(lines_b[:, 0], lines_b[:, 1])[:, None]
             d_a = algebraic / np.hypot(lines_a[:, 0], lines_a[:, 1])[None, :]
         return d_a + d_b

@@ -10,6 +10,8 @@ chi2(3N)/N, standard deviation sqrt(6/N). Checks allow 4 standard deviations.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -484,3 +486,47 @@ def test_direct_lapack_calls_equal_numpy_linalg(monkeypatch) -> None:
         np.testing.assert_allclose(
             np.delete(inv, 2, axis=0), np.delete(want_inv, 2, axis=0), rtol=1e-9
         )
+
+
+def test_ray_triangulation_refuses_what_triangulate_refuses():
+    from uav_camera_array.triangulation import triangulate_rays
+
+    cams = runway_cameras(2, np.array([30.0, 0.0, 20.0]))
+    uv = np.array([[100.0, 100.0], [120.0, 90.0]])
+    # (Formerly an IndexError for the camera, and a NaN pixel silently left out.)
+    with pytest.raises(TriangulationError, match="camera: index 2"):
+        triangulate_rays(cams, np.array([0, 0]), np.array([0, 2]), uv)
+    with pytest.raises(TriangulationError, match="non-finite"):
+        triangulate_rays(cams, np.array([0, 0]), np.array([0, 1]), uv * [[1.0], [np.nan]])
+
+
+def test_ray_triangulation_with_views_from_one_centre_left_is_not_ok_and_does_not_crash():
+    """Two cameras sharing an optical centre and one elsewhere: the robust round leaves
+    views whose weights blow up at a near-zero range and the last solve is singular
+    (formerly a LinAlgError from the covariance, or an OK status with a NaN point)."""
+    from uav_camera_array.triangulation import DIVERGED, triangulate_rays
+
+    intr = Intrinsics.create(640, 480, 500.0)
+    ca, cb = [5.0, 7.0, 3.0], [-9.0, 12.0, -14.0]
+    cams = [
+        Camera("a", intr, Pose.look_at(ca, [0, 0, 20])),
+        Camera("b", intr, Pose.look_at(ca, [5, 0, 20])),
+        Camera("c", intr, Pose.look_at(cb, [0, 0, 20])),
+    ]
+    uv = np.array([[462.0, 1.0], [37.0, 326.0], [105.0, 319.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        tri = triangulate_rays(cams, np.zeros(3, np.int64), np.arange(3), uv)
+    assert tri.status[0] == DIVERGED and np.isnan(tri.points).all()
+
+
+def test_a_pixel_whose_ray_overflows_is_not_used_on_a_distortion_free_rig():
+    cams = runway_cameras(3, np.array([30.0, 0.0, 20.0]), zero_distortion=True)
+    X = np.array([[30.0, 1.0, 20.0]])
+    point, camera, uv = sightings(cams, X)
+    uv[2] = [1e160, 5.0]  # finite, but |K^-1 uv|^2 overflows: formerly a (0, 0, 0) ray
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        tri = triangulate(cams, point, camera, uv, robust=False)
+    assert tri.status[0] == OK and not tri.inlier[2] and tri.n_views[0] == 2
+    np.testing.assert_allclose(tri.points[0], X[0], atol=1e-6)

@@ -196,12 +196,9 @@ def triangulate(
     X = np.full((P, 3), np.nan)
     status = np.full(P, OK, dtype=np.int64)
     # Sightings whose pixel does not undistort (outside a fisheye's image circle)
-    # carry no ray and cannot be used.
-    # (A distortion-free pinhole camera undistorts every finite pixel.)
-    if prob.bank.linear:
-        inlier = np.ones(prob.n_obs, dtype=bool)
-    else:
-        inlier = np.all(np.isfinite(prob.ray), axis=1)
+    # carry no ray and cannot be used; nor, on any lens, can a pixel so far off the
+    # image that its ray overflows (CameraBank.rays: NaN).
+    inlier = np.all(np.isfinite(prob.ray), axis=1)
     use = slice(None) if inlier.all() else inlier  # (a view instead of a masked copy)
     status[prob.n_cameras(use) < params.min_views] = FEW_VIEWS
     status[(status == OK) & prob.parallel(use, params.min_parallax_deg)] = PARALLEL
@@ -289,12 +286,14 @@ def triangulate_rays(
     per-camera projection calls: for rigs whose frame rate leaves no time for
     Levenberg-Marquardt. Residuals are on the tangent plane of each observed
     ray, in pixels along the camera's x and y axes.
+
+    Raises:
+        TriangulationError: on the same bad inputs as :func:`triangulate`.
     """
     p = params or TriangulationParams()
-    point = np.asarray(point, np.int64)
-    camera = np.asarray(camera, np.int64)
-    uv = np.asarray(uv, np.float64).reshape(-1, 2)
-    P = int(n_points if n_points is not None else (point.max() + 1 if point.size else 0))
+    cameras, point, camera, uv, P = _checked(cameras, point, camera, uv, n_points, sigma_px)
+    point = point.astype(np.int64, copy=False)
+    camera = camera.astype(np.int64, copy=False)
     M = point.size
     # All sightings through one batched camera model (camera.CameraBank).
     bank = CameraBank.of(cameras)
@@ -306,7 +305,10 @@ def triangulate_rays(
     d = np.where(inlier[:, None], d, 0.0)
 
     def solve(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        w = w * inlier
+        # (A point whose last solve failed has NaN ranges, so NaN weights: zero
+        # weights instead leave its sums zero and its solve failed, without a NaN
+        # determinant's RuntimeWarning.)
+        w = np.where(inlier & (w < np.inf), w, 0.0)
         Mi = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
         # Per-point sums in one call (np.add.at is slow on small batches).
         sums = _segment_sum(
@@ -355,6 +357,9 @@ def triangulate_rays(
     pairs = np.unique(point[inlier] * (int(camera.max(initial=0)) + 1) + camera[inlier])
     n_cams = np.bincount(pairs // (int(camera.max(initial=0)) + 1), minlength=P)
     status[n_cams < p.min_views] = FEW_VIEWS
+    # A singular last solve (views left only from one optical centre, their weights
+    # huge at the ranges near zero it gave) has no point: not converged, not OK.
+    status[(status == OK) & ~np.isfinite(X).all(axis=1)] = DIVERGED
     depth = np.einsum("ij,ij->i", X[point] - C, d)
     behind = np.bincount(point[inlier & (depth <= 0)], minlength=P) > 0
     status[(status == OK) & behind] = BEHIND
@@ -645,6 +650,58 @@ def _hartley(bank: CameraBank) -> tuple[np.ndarray, float, np.ndarray]:
     return hit[1], hit[2], hit[3]
 
 
+def _checked(
+    cameras: Sequence[Camera],
+    point: np.ndarray,
+    camera: np.ndarray,
+    uv: np.ndarray,
+    n_points: int | None,
+    sigma_px: float,
+) -> tuple[list[Camera], np.ndarray, np.ndarray, np.ndarray, int]:
+    """The sightings as arrays, checked: ``(cameras, point, camera, uv, P)``.
+
+    Raises TriangulationError on the bad inputs :func:`triangulate` names.
+    """
+    cameras = list(cameras)
+    if not cameras:
+        raise TriangulationError("triangulate: cameras: empty camera list")
+    point = np.asarray(point)
+    camera = np.asarray(camera)
+    uv = np.asarray(uv, dtype=np.float64)
+    if point.ndim != 1:
+        raise TriangulationError(f"triangulate: point: expected shape (M,), got {point.shape}")
+    M = point.shape[0]
+    if camera.shape != (M,):
+        raise TriangulationError(
+            f"triangulate: camera: expected shape ({M},) like point, got {camera.shape}"
+        )
+    if uv.shape != (M, 2):
+        raise TriangulationError(f"triangulate: uv: expected shape ({M}, 2), got {uv.shape}")
+    for name, arr in (("point", point), ("camera", camera)):
+        if M and arr.dtype.kind not in "iu":  # np.issubdtype(integer), without its cost
+            raise TriangulationError(f"triangulate: {name}: expected integers, got {arr.dtype}")
+    # (Each extreme computed once: these reductions are a good part of a small call.)
+    cmin, cmax = (int(camera.min()), int(camera.max())) if M else (0, 0)
+    if cmin < 0 or cmax >= len(cameras):
+        raise TriangulationError(
+            f"triangulate: camera: index {cmax if cmax >= len(cameras) else cmin} "
+            f"outside the {len(cameras)} cameras"
+        )
+    pmin, pmax = (int(point.min()), int(point.max())) if M else (0, -1)
+    if pmin < 0:
+        raise TriangulationError(f"triangulate: point: negative index {pmin}")
+    P = pmax + 1 if n_points is None else int(n_points)
+    if pmax >= P:
+        raise TriangulationError(f"triangulate: point: index {pmax} but n_points is {P}")
+    if not np.isfinite(uv).all():
+        raise TriangulationError(
+            f"triangulate: uv: {int((~np.isfinite(uv)).any(axis=1).sum())} non-finite pixels"
+        )
+    if not (math.isfinite(sigma_px) and sigma_px > 0):
+        raise TriangulationError(f"triangulate: sigma_px: must be positive, got {sigma_px}")
+    return cameras, point, camera, uv, P
+
+
 class _Problem:
     """The sightings of one :func:`triangulate` call with per-sighting geometry."""
 
@@ -657,44 +714,10 @@ class _Problem:
         n_points: int | None,
         sigma_px: float,
     ) -> None:
-        self.cameras = list(cameras)
-        if not self.cameras:
-            raise TriangulationError("triangulate: cameras: empty camera list")
-        point = np.asarray(point)
-        camera = np.asarray(camera)
-        uv = np.asarray(uv, dtype=np.float64)
-        if point.ndim != 1:
-            raise TriangulationError(f"triangulate: point: expected shape (M,), got {point.shape}")
+        self.cameras, point, camera, uv, P = _checked(
+            cameras, point, camera, uv, n_points, sigma_px
+        )
         M = point.shape[0]
-        if camera.shape != (M,):
-            raise TriangulationError(
-                f"triangulate: camera: expected shape ({M},) like point, got {camera.shape}"
-            )
-        if uv.shape != (M, 2):
-            raise TriangulationError(f"triangulate: uv: expected shape ({M}, 2), got {uv.shape}")
-        for name, arr in (("point", point), ("camera", camera)):
-            if M and arr.dtype.kind not in "iu":  # np.issubdtype(integer), without its cost
-                raise TriangulationError(f"triangulate: {name}: expected integers, got {arr.dtype}")
-        # (Each extreme computed once: these reductions are a good part of a small call.)
-        cmin, cmax = (int(camera.min()), int(camera.max())) if M else (0, 0)
-        if cmin < 0 or cmax >= len(self.cameras):
-            raise TriangulationError(
-                f"triangulate: camera: index {cmax if cmax >= len(self.cameras) else cmin} "
-                f"outside the {len(self.cameras)} cameras"
-            )
-        pmin, pmax = (int(point.min()), int(point.max())) if M else (0, -1)
-        if pmin < 0:
-            raise TriangulationError(f"triangulate: point: negative index {pmin}")
-        P = pmax + 1 if n_points is None else int(n_points)
-        if pmax >= P:
-            raise TriangulationError(f"triangulate: point: index {pmax} but n_points is {P}")
-        if not np.isfinite(uv).all():
-            raise TriangulationError(
-                f"triangulate: uv: {int((~np.isfinite(uv)).any(axis=1).sum())} non-finite pixels"
-            )
-        if not (math.isfinite(sigma_px) and sigma_px > 0):
-            raise TriangulationError(f"triangulate: sigma_px: must be positive, got {sigma_px}")
-
         # (Not copied when already int64: the problem only reads them.)
         self.point = point.astype(np.int64, copy=False)
         self.camera = camera.astype(np.int64, copy=False)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -524,3 +526,42 @@ def test_grown_groups_carry_their_least_squares_point_and_rms_error(cluttered):
             cos = np.einsum("nk,nk->n", off, v.rays[s, row[s]]) / np.linalg.norm(off, axis=1)
             err = v.focal[s] * np.sqrt(1.0 - cos**2)
             assert e == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-6, abs=1e-9)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_a_frame_with_a_non_finite_stamp_is_refused_and_changes_nothing():
+    b = FrameSetBuilder(["a", "b"], FrameSetParams(mode="nearest"))
+    b.push(_frame("a", 0.0))
+    for stamp in (float("nan"), float("inf")):
+        with pytest.raises(AssociationError, match="camera 'b': stamp .* not a finite time"):
+            b.push(_frame("b", stamp))
+    # (A NaN frame was buffered and never pruned: every later frame piled up behind it.)
+    out = b.push(_frame("b", 0.001)) + b.flush()
+    assert [len(fs) for fs in out] == [2] and b.late == 0
+
+
+def test_interpolating_frames_with_non_finite_pixels_gives_no_warning():
+    a = _frame("a", 0.0, ((np.inf, 1.0), (10.0, 10.0)))
+    b = _frame("a", 0.1, ((np.inf, 1.0), (1e300, -1e300), (12.0, 10.0)))  # inf - inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        f = interpolate_frames(a, b, 0.05, 25.0)
+    assert np.isfinite(f.uv).all(axis=1).sum() == 2  # the pair (11, 10) and the huge one
+    assert [11.0, 10.0] in f.uv.tolist()
+
+
+def test_image_metric_skips_cameras_that_share_an_optical_centre():
+    cams = ring_rig(3, hfov_deg=40.0)
+    twin = cams[0].with_pose(cams[0].pose)  # a second head on the first camera's mast
+    from dataclasses import replace
+
+    cams.append(replace(twin, name="twin"))
+    X = np.array([[1.0, 2.0, 25.0]])
+    frames = {c.name: _frame(c.name, 0.0, c.project(X)) for c in cams}
+    for metric in ("sphere", "image"):
+        assoc = Associator(cams, AssociationParams(epipolar_metric=metric))
+        # (The image metric formerly raised EpipolarError for the pair, every frame set.)
+        obs = assoc.associate(FrameSet(0.0, frames))
+        assert obs.n_groups == 1 and len(obs) == 4

@@ -210,11 +210,18 @@ class FrameSetBuilder:
     def push(self, frame: DetectionFrame) -> list[FrameSet]:
         """Add one camera frame; returns the frame sets that became complete.
 
-        Raises AssociationError for a camera not in the configured list.
+        Raises AssociationError for a camera not in the configured list or a
+        stamp that is not a finite time.
         """
         if frame.camera not in self._buf:
             raise AssociationError(
                 f"framesets: unknown camera {frame.camera!r} (configured: {', '.join(self.cameras)})"
+            )
+        if not math.isfinite(frame.stamp):
+            # (A NaN stamp compares False with everything: buffered, it would never be
+            # pruned, and every later frame of the camera would pile up behind it.)
+            raise AssociationError(
+                f"framesets: camera {frame.camera!r}: stamp {frame.stamp!r} is not a finite time"
             )
         last = self._last_seen.get(frame.camera)
         if (
@@ -354,8 +361,10 @@ def interpolate_frames(
     if len(da) == 0 or len(db) == 0:
         near = a if w < 0.5 else b
         return DetectionFrame(a.camera, t, near.detections)
-    diff = da.uv[:, None, :] - db.uv[None, :, :]
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    # (A non-finite or absurdly far pixel has a NaN or infinite distance: never paired.)
+    with np.errstate(invalid="ignore", over="ignore"):
+        diff = da.uv[:, None, :] - db.uv[None, :, :]
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
     ok = dist <= gate_px
     ia = np.zeros(0, np.int64)
     ib = np.zeros(0, np.int64)
@@ -702,6 +711,10 @@ class Associator:
 
         cost = np.full(shape, np.inf)
         for q, (a, b) in enumerate(zip(ia, ib)):
+            if np.array_equal(v.centers[a], v.centers[b]):
+                # Cameras sharing an optical centre have no epipolar geometry (and
+                # their rays no intersection): no seeds, as on the sphere metric.
+                continue
             na, nb = v.count[a], v.count[b]
             e = epipolar_error(
                 self.cameras[v.cams[a]], v.uv[a, :na], self.cameras[v.cams[b]], v.uv[b, :nb]
@@ -1064,7 +1077,7 @@ class AssociatorStage:
     def push(self, frame: DetectionFrame) -> list[Observations]:
         """Add one camera frame; returns the observations of the frame sets it completed.
 
-        Raises AssociationError for a camera not in the rig.
+        Raises AssociationError for a camera not in the rig or a non-finite stamp.
         """
         return [self.process(fs) for fs in self.builder.push(frame)]
 

@@ -343,3 +343,27 @@ def test_of_two_tracks_that_end_up_on_one_spot_the_younger_goes():
     assert len(out[60].tracks) == 2  # both tracked while apart
     first = out[4].tracks[0].track_id
     assert [trk.track_id for trk in out[-1].tracks] == [first]
+
+
+def test_a_non_finite_stamp_is_an_error():
+    tr = Tracker()
+    tr.step(1.0, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    for stamp in (float("nan"), float("inf")):
+        # (NaN passed the time-going-back test and turned every track into NaN.)
+        with pytest.raises(TrackingError, match="not a finite time"):
+            tr.step(stamp, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+    assert tr.stamp == 1.0
+
+
+def test_points_whose_covariance_is_not_positive_definite_are_ignored():
+    tr = Tracker(TrackingParams(min_measurement_sigma=0.0, report_tentative=True))
+    p = np.array([[1.0, 2.0, 20.0]])
+    bad = [np.zeros((1, 3, 3)), -np.eye(3)[None], np.diag([1.0, 1.0, 0.0])[None]]
+    for k, R in enumerate(bad):
+        # (A zero covariance twice at one stamp made S singular: LinAlgError; a negative
+        # one a math domain error.)
+        tr.step(0.0, p, R)
+        tr.step(0.0, p, R)
+        assert len(tr.tracks) == 0, k
+    tr.step(0.0, p, _cov(1))
+    assert len(tr.tracks) == 1

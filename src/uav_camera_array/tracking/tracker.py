@@ -153,10 +153,12 @@ class Tracker:
     def step(self, stamp: float, points: np.ndarray, covariances: np.ndarray) -> TrackSet:
         """Advance every track to ``stamp`` with this frame set's points.
 
-        ``points`` (P, 3) world positions (rows with NaN are ignored),
-        ``covariances`` (P, 3, 3). Returns the tracks after the step (confirmed
-        only unless ``report_tentative``). Raises TrackingError if ``stamp`` is
-        earlier than the previous step or the shapes disagree.
+        ``points`` (P, 3) world positions, ``covariances`` (P, 3, 3); rows with
+        NaN, and rows whose covariance (with the ``min_measurement_sigma`` floor)
+        is not positive definite, are ignored. Returns the tracks after the step
+        (confirmed only unless ``report_tentative``). Raises TrackingError if
+        ``stamp`` is not finite or earlier than the previous step, or the shapes
+        disagree.
         """
         z, R = self._measurements(stamp, points, covariances)
         tracks = self.tracks
@@ -246,6 +248,10 @@ class Tracker:
     # ------------------------------------------------------------------ internals
 
     def _measurements(self, stamp: float, points, covariances) -> tuple[np.ndarray, np.ndarray]:
+        if not math.isfinite(stamp):
+            # (NaN compares False with everything: it would pass the test below and
+            # turn every track's state into NaN.)
+            raise TrackingError(f"tracker: stamp {stamp!r} is not a finite time")
         if self.stamp is not None and stamp < self.stamp:
             raise TrackingError(f"tracker: stamp {stamp!r} goes back from {self.stamp!r}")
         z = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -256,6 +262,15 @@ class Tracker:
         z, R = z[ok], R[ok]
         if self._floor is not None and z.shape[0]:
             R = R + self._floor
+        if z.shape[0]:
+            # Positive definite (Sylvester: the leading minors positive): a zero, negative
+            # or singular covariance would make the innovation covariance of a track as
+            # certain singular, and the association's and update's solves fail.
+            a, b, d = R[:, 0, 0], R[:, 0, 1], R[:, 1, 1]
+            with np.errstate(invalid="ignore", over="ignore"):
+                pd = (a > 0) & (a * d - b * R[:, 1, 0] > 0) & (np.linalg.det(R) > 0)
+            if not pd.all():
+                z, R = z[pd], R[pd]
         return z, R
 
     def _drop_duplicates(self, tracks: list[Track]) -> list[Track]:

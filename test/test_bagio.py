@@ -173,6 +173,45 @@ def test_damaged_storage_file_is_an_error_naming_the_bag(tmp_path):
             list(bag.messages())
 
 
+def test_mcap_record_with_a_corrupt_length_is_an_error_naming_the_bag(tmp_path):
+    # A record length beyond ssize_t made rosbags' seek raise OverflowError, which
+    # escaped messages() as is.
+    import struct
+
+    path = tmp_path / "bag"
+    with BagWriter(path) as bag:
+        for i in range(3):
+            bag.write("/cam0/image_raw/compressed", image(i + 1.0, i), i + 1.0)
+    mcap = path / "bag.mcap"
+    data = bytearray(mcap.read_bytes())
+    chunk = data.index(b"\x06", 8)  # the first record after the header: an uncompressed chunk
+    # chunk opcode+length (9), start/end time, uncompressed size (24), crc (4),
+    # compression "" (4), records length (8): then the chunk's first record
+    first = chunk + 9 + 24 + 4 + 4 + 8
+    struct.pack_into("<Q", data, first + 1, 2**63 + 5)
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(BagError, match=f"{path}: damaged after 0 messages"):
+        with BagReader(path) as bag:
+            list(bag.messages())
+
+
+def test_sqlite3_page_damaged_after_opening_is_an_error_naming_the_bag(tmp_path):
+    # rosbags reads sqlite3 through apsw; its CorruptError (a damaged data page
+    # found part-way) escaped messages() as is. The offset is inside a page
+    # holding message rows of this bag's layout.
+    path = tmp_path / "bag"
+    with BagWriter(path, storage="sqlite3") as bag:
+        for i in range(30):
+            bag.write("/a", M.rosbags_types().new("std_msgs/msg/String", data="x" * 100), 1.0 + i)
+    db = path / "bag.db3"
+    data = bytearray(db.read_bytes())
+    data[28584:28592] = bytes(8)
+    db.write_bytes(bytes(data))
+    with pytest.raises(BagError, match=f"{path}: damaged after"):
+        with BagReader(path) as bag:
+            list(bag.messages())
+
+
 def test_writer_refuses_to_overwrite(tmp_path):
     with pytest.raises(BagError, match="exists already"):
         BagWriter(tmp_path).open()

@@ -364,6 +364,47 @@ def test_bag_round_trip_survives_bad_stamps_and_garbage_records(tmp_path, strict
                 assert got == sorted(ns for ns in every if lo * 1e9 <= ns < hi * 1e9)
 
 
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_reading_a_damaged_bag_file_raises_only_bag_error(tmp_path, strict, storage):
+    rng = np.random.default_rng(20)
+    path = tmp_path / "bag"
+    with BagWriter(path, storage=storage) as bag:
+        for i in range(20):
+            t = 1.0 + i
+            bag.write("/cam0/image_raw/compressed", random_compressed_msg(rng, t), t)
+            frame = DetectionFrame("cam0", t, Detections([[1.0, 2.0]], [1.0], [1.0]))
+            bag.write("/cam0/detections", M.detections_to_msg(frame, "f", T), t)
+    storage_file = next(p for p in path.iterdir() if p.suffix in (".mcap", ".db3"))
+    pristine = storage_file.read_bytes()
+    outcomes = {"read": 0, "error": 0}
+    for trial in range(24):
+        data = bytearray(pristine)
+        if trial % 3 == 0:  # flipped bytes
+            for i in rng.integers(0, len(data), int(rng.integers(1, 20))):
+                data[i] = int(rng.integers(0, 256))
+        elif trial % 3 == 1:  # truncated
+            data = data[: int(rng.integers(0, len(data)))]
+        else:  # a zeroed run
+            i = int(rng.integers(0, len(data) - 64))
+            data[i : i + 64] = bytes(64)
+        storage_file.write_bytes(bytes(data))
+        try:
+            with BagReader(path) as bag:
+                for m in bag.messages():
+                    try:
+                        if m.topic.endswith("/compressed"):
+                            M.image_from_msg(m.msg)
+                        else:
+                            M.detections_from_msg(m.msg, "cam0")
+                    except M.MessageError:
+                        pass
+            outcomes["read"] += 1
+        except BagError as exc:
+            assert str(path) in str(exc) and "\n" not in str(exc)
+            outcomes["error"] += 1
+    assert outcomes["read"] and outcomes["error"]
+
+
 # --------------------------------------------------------------------------- replay
 
 W, H, F = 64, 48, 50.0

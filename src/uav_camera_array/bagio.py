@@ -83,10 +83,17 @@ _STORAGE_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
     KeyError,
     IndexError,
+    OverflowError,  # a corrupt MCAP record length seeks past ssize_t
     struct.error,
     sqlite3.DatabaseError,
     AssertionError,
 )
+try:  # rosbags reads sqlite3 bags through apsw, whose errors are its own classes
+    import apsw
+
+    _STORAGE_ERRORS += (apsw.Error,)
+except ImportError:  # pragma: no cover - a rosbags without apsw uses sqlite3
+    pass
 
 
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1

@@ -155,7 +155,9 @@ class TrackerStage:
     def push(self, obs: Observations) -> TrackSet:
         """Track one frame set's observations; returns the tracks at ``obs.stamp``.
 
-        Raises TrackingError when ``obs`` is older than the previous frame set.
+        Raises TrackingError when ``obs`` is older than the previous frame set or its
+        stamp is not finite, TriangulationError when it has non-finite pixels or
+        camera indices outside the rig; the tracker is unchanged then.
         """
         tri = self.triangulate(obs)
         self.last_triangulation = tri

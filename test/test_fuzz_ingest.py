@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import warnings
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -316,10 +317,15 @@ def test_stamps_odometry_and_diagnostics_survive_random_messages(strict):
         status = T.new("diagnostic_msgs/msg/DiagnosticStatus", name="n",
                        level=int(rng.integers(0, 128)))  # fmt: skip
         arr = cdr(T.new("diagnostic_msgs/msg/DiagnosticArray", header=header(1.0), status=[status]))
+        if rng.random() < 0.5:  # as rclpy delivers a byte field: bytes
+            raw = bytes(rng.integers(0, 8, int(rng.integers(0, 3))).astype(np.uint8))
+            status = SimpleNamespace(name="n", level=raw, message="", hardware_id="", values=[])
+            arr = SimpleNamespace(status=[status])
         try:
             [d] = M.diagnostics_from_msg(arr)
         except M.MessageError:
-            assert status.level > 3
+            level = status.level
+            assert len(level) != 1 or level[0] > 3 if isinstance(level, bytes) else level > 3
             continue
         assert d["level"] in range(4)
 

@@ -459,6 +459,26 @@ def test_diagnostics_bad_level_is_named():
         M.diagnostics_to_msg([{"name": "tracker", "level": "LOUD"}], 0.0, T)
 
 
+@pytest.mark.parametrize(
+    "level,error", [(b"\x07", "level 7 is not 0..3"), (b"", "level b'' is not one byte")]
+)
+def test_diagnostics_level_as_rclpy_bytes_is_range_checked(level, error):
+    # rclpy hands byte fields over as bytes; b"\x07" came back as level 7 and b""
+    # raised IndexError, while the int 7 was already refused.
+    class Status:
+        name, message, hardware_id, values = "cam0", "", "", []
+
+    Status.level = level
+
+    class Array:
+        status = [Status()]
+
+    with pytest.raises(M.MessageError, match=f"'cam0': {error}"):
+        M.diagnostics_from_msg(Array())
+    Status.level = b"\x02"
+    assert M.diagnostics_from_msg(Array())[0]["level"] == 2
+
+
 class _Rig:
     def __init__(self, cams):
         self._cams = cams

@@ -962,8 +962,10 @@ _LEVELS = {"OK": 0, "WARN": 1, "ERROR": 2, "STALE": 3}
 
 
 def _level(value: Any, name: str) -> int:
-    if isinstance(value, bytes | bytearray):
-        return int(value[0])
+    if isinstance(value, bytes | bytearray):  # rclpy's ``byte`` fields
+        if len(value) != 1:
+            raise MessageError(f"diagnostic status {name!r}: level {value!r} is not one byte")
+        value = value[0]
     if isinstance(value, str):
         key = value.upper()
         if key not in _LEVELS:

@@ -223,6 +223,20 @@ def test_raw_bytes_need_an_added_topic(tmp_path):
             bag.write("/x", b"\x00\x01\x00\x00", 1.0)
 
 
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("bad", ["not cdr", 5, None, {"data": "x"}])
+def test_an_object_that_is_neither_message_nor_bytes_is_refused(tmp_path, storage, bad):
+    # MCAP raised TypeError; sqlite3 stored "not cdr" and 5 as records that then
+    # failed to deserialise.
+    path = tmp_path / "bag"
+    with BagWriter(path, storage=storage) as bag:
+        bag.write("/cam0/image_raw/compressed", image(1.0), 1.0)
+        with pytest.raises(BagError, match="topic /cam0/image_raw/compressed: expected a message"):
+            bag.write("/cam0/image_raw/compressed", bad, 2.0)
+    with BagReader(path) as bag:
+        assert [m.stamp for m in bag.messages()] == [1.0] and bag.stats.skipped == 0
+
+
 def test_metadata_has_what_ros2_bag_info_and_play_read(tmp_path):
     path = tmp_path / "bag"
     with BagWriter(path) as bag:

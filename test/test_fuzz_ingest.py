@@ -346,6 +346,10 @@ def test_bag_round_trip_survives_bad_stamps_and_garbage_records(tmp_path, strict
                     bag.write("/cam0/image_raw/compressed", random_bytes(rng), i * 0.1)
                     garbage.append(M.seconds_to_ns(i * 0.1))
                     continue
+                if rng.random() < 0.1:  # neither a message nor bytes
+                    with pytest.raises(BagError, match="expected a message or CDR bytes"):
+                        bag.write("/cam0/image_raw/compressed", [str(i)], i * 0.1)
+                    continue
                 try:
                     bag.write("/cam0/image_raw/compressed", random_compressed_msg(rng, i), stamp)
                 except BagError as exc:

@@ -477,6 +477,14 @@ class BagWriter:
                     f"{self.path}: topic {topic}: cannot serialize {msgtype}: {_reason(exc)}"
                 ) from exc
         else:
+            try:
+                memoryview(msg)  # CDR bytes: anything with the buffer protocol
+            except TypeError:
+                # Else the storage raises TypeError (MCAP) or stores str(msg) (sqlite3).
+                raise BagError(
+                    f"{self.path}: topic {topic}: expected a message or CDR bytes, "
+                    f"got {type(msg).__name__}"
+                ) from None
             data = msg
         self._writer.write(self._connections[topic], seconds_to_ns(stamp), data)
         self.counts[topic] += 1

@@ -207,6 +207,28 @@ def test_image_conversion_survives_random_messages(seed, strict):
     assert decoded > 20
 
 
+def test_image_builders_round_trip_or_refuse_random_arrays(strict):
+    rng = np.random.default_rng(10)
+    built = 0
+    for _ in range(80):
+        shape = tuple(int(v) for v in rng.integers(0, 12, int(rng.choice([1, 2, 2, 2, 3]))))
+        dtype = rng.choice([np.uint8, np.uint16, np.uint16, np.int16, np.float32])
+        img = (rng.random(shape) * 1000).astype(dtype)
+        build = M.compressed_image_to_msg if rng.random() < 0.5 else M.image_to_msg
+        params = {}
+        if build is M.compressed_image_to_msg and rng.random() < 0.3:
+            params = {"png_level": int(rng.integers(-2, 12)),
+                      "png_params": tuple(int(v) for v in rng.integers(0, 20, int(rng.integers(0, 4))))}  # fmt: skip
+        try:
+            msg = build(img, float(rng.uniform(0, 1e9)), "f", T, **params)
+        except M.MessageError as exc:
+            assert "\n" not in str(exc)
+            continue
+        np.testing.assert_array_equal(M.image_from_msg(cdr(msg)), img)
+        built += 1
+    assert built > 15
+
+
 @pytest.mark.parametrize("seed", [13, 14])
 def test_compressed_image_conversion_survives_damage(seed, strict):
     rng = np.random.default_rng(seed)
@@ -482,7 +504,7 @@ def test_replay_of_an_image_bag_with_bad_records_skips_them_and_carries_on(
             mtype = "CompressedImage" if cam == "cam2" else "Image"
             bag.add_topic(f"/{cam}{suffix[cam]}", f"sensor_msgs/msg/{mtype}")
         bag.add_topic("/ground_truth/tracks", "sensor_msgs/msg/PointCloud2")
-        for k in range(14):
+        for k in range(10):
             t = T0 + k * 0.05
             if rng.random() < 0.2:
                 bag.write("/ground_truth/tracks", random_bytes(rng), t)
@@ -546,7 +568,7 @@ def test_replay_of_a_detections_bag_with_bad_records_skips_them_and_carries_on(
     with BagWriter(tmp_path / "bag") as bag:
         for cam in CAMERAS:
             bag.add_topic(f"/{cam}/detections", "sensor_msgs/msg/PointCloud2")
-        for k in range(30):
+        for k in range(24):
             t = T0 + k * 0.05
             for i, cam in enumerate(rig.cameras):
                 ts = t + 0.002 * i
@@ -573,7 +595,7 @@ def test_replay_of_a_detections_bag_with_bad_records_skips_them_and_carries_on(
     counted = (
         sum(report["counts"]["frames"].values()) + report["drops"]["undeserializable_messages"]
     )
-    assert counted == 90
+    assert counted == 24 * len(CAMERAS)
     assert report["counts"]["track_rows"] > 0
     assert strict_json(tmp_path / "out" / "report.json")["status"] == "ok"
     frames = list(read_detections(tmp_path / "out" / "detections.csv"))

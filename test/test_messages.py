@@ -174,6 +174,21 @@ def test_image_without_pixels_is_an_error_for_every_encoding(encoding, height, w
         M.image_from_msg(cdr(msg))
 
 
+@pytest.mark.parametrize("build", [M.image_to_msg, M.compressed_image_to_msg])
+@pytest.mark.parametrize("shape", [(0, 4), (4, 0)])
+def test_building_an_image_message_without_pixels_is_an_error(build, shape):
+    # compressed_image_to_msg raised cv2.error; image_to_msg built a message that
+    # image_from_msg refuses.
+    with pytest.raises(M.MessageError, match="uint16 image with pixels, got"):
+        build(np.zeros(shape, np.uint8), 1.0, "cam0_optical", T)
+
+
+def test_png_params_opencv_refuses_are_an_error():
+    img = np.zeros((4, 4), np.uint8)
+    with pytest.raises(M.MessageError, match="PNG encoding failed"):
+        M.compressed_image_to_msg(img, 1.0, "cam0_optical", T, png_params=(1,))
+
+
 def _png_claiming(width: int, height: int) -> bytes:
     import struct
     import zlib

@@ -395,9 +395,11 @@ def _cv_reason(exc: Exception) -> str:
 
 def _check_mono(img: np.ndarray, what: str) -> np.ndarray:
     img = np.asarray(img)
-    if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
+    if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16) or img.size == 0:
+        # No pixels: what image_from_msg refuses, and cv2.imencode asserts on.
         raise MessageError(
-            f"{what}: expected a (H, W) uint8 or uint16 image, got {img.shape} {img.dtype}"
+            f"{what}: expected a (H, W) uint8 or uint16 image with pixels, "
+            f"got {img.shape} {img.dtype}"
         )
     return img
 
@@ -405,7 +407,7 @@ def _check_mono(img: np.ndarray, what: str) -> np.ndarray:
 def image_to_msg(img: np.ndarray, stamp: float, frame_id: str, types: MessageTypes) -> Any:
     """``sensor_msgs/Image`` (mono8 or mono16, little-endian, unpadded) of a grey image.
 
-    Raises :class:`MessageError` for anything but a (H, W) uint8/uint16 array.
+    Raises :class:`MessageError` for anything but a non-empty (H, W) uint8/uint16 array.
     """
     img = _check_mono(img, "sensor_msgs/Image")
     h, w = img.shape
@@ -447,11 +449,17 @@ def compressed_image_to_msg(
 
     ``png_level`` is zlib's 0-9 (what ``image_transport``'s ``png_level`` sets);
     ``png_params``: further ``cv2.IMWRITE_PNG_*`` pairs (e.g. :data:`PNG_SPARSE`).
-    Raises :class:`MessageError` for anything but a (H, W) uint8/uint16 array.
+    Raises :class:`MessageError` for anything but a non-empty (H, W) uint8/uint16
+    array, or ``png_params`` OpenCV refuses.
     """
     img = _check_mono(img, "sensor_msgs/CompressedImage")
     params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_level), *map(int, png_params)]
-    ok, buf = cv2.imencode(".png", img, params)
+    try:
+        ok, buf = cv2.imencode(".png", img, params)
+    except cv2.error as exc:  # e.g. an odd number of png_params (not key/value pairs)
+        raise MessageError(
+            f"sensor_msgs/CompressedImage: PNG encoding failed ({_cv_reason(exc)})"
+        ) from None
     if not ok:
         raise MessageError("sensor_msgs/CompressedImage: PNG encoding failed")
     encoding = "mono16" if img.dtype == np.uint16 else "mono8"

@@ -260,6 +260,37 @@ def test_detector_counts_a_frame_its_detector_refuses_and_carries_on(rig):
     assert topic == "/cam0/detections"
 
 
+def test_messages_stamped_before_time_zero_are_dropped_and_the_nodes_carry_on(rig):
+    # The output builders refuse a stamp before 0, so such an input once raised
+    # MessageError out of the callback (a live node's executor dies on it); each
+    # node now drops it, counts it on /diagnostics and handles the next message.
+    clock = Clock()
+    det = detector_logic(rig, clock)
+    img = M.image_to_msg(render(rig, "cam0", truth(0.0)[0]), T0, "cam0_optical", TYPES)
+    img.header.stamp.sec = -2
+    assert det.on_image("cam0", img) == []
+    assert det.statuses()[0]["values"]["dropped.stamp"] == 1
+    img.header.stamp.sec = int(T0)
+    assert [t for t, _ in det.on_image("cam0", img)] == ["/cam0/detections"]
+
+    assoc = AssociatorLogic(rig, rig.names, None, AssociatorNodeParams(), TYPES, clock)
+    stamp, cam, good = detection_msgs(rig, 0.1)[0]
+    bad = through_dds(good)
+    bad.header.stamp.sec = -2
+    assert assoc.on_detections(cam, bad) == []
+    assert assoc.health[cam].dropped["stamp"] == 1
+    assoc.on_detections(cam, through_dds(good))
+    assert assoc.health[cam].dropped["stamp"] == 1 and not assoc.health[cam].dropped.get("decode")
+
+    tracker = TrackerLogic(rig, None, TrackerNodeParams(), TYPES, clock)
+    obs = M.observations_to_msg(_one_obs(rig, 0.0), TYPES)
+    obs.header.stamp.sec = -2
+    assert tracker.on_observations(obs) == []
+    assert tracker.health.dropped["stamp"] == 1
+    out = dict(tracker.on_observations(M.observations_to_msg(_one_obs(rig, 0.0), TYPES)))
+    assert "/uav/tracks" in out
+
+
 def tracks_msg(stamp: float, position, velocity) -> object:
     est = TrackEstimate(stamp, 7, position, velocity, np.eye(6) * 0.01)
     return M.tracks_to_msg(TrackSet(stamp, (est,)), TYPES)

@@ -398,6 +398,11 @@ class DetectorLogic:
         health.receive()
         with Stopwatch() as sw:
             stamp = m.stamp_from_msg(msg.header)
+            if not stamp >= 0.0:
+                # Before time 0 no output message can carry the stamp (the builders
+                # refuse it): the frame is dropped, as in the replay, not the node.
+                health.drop("stamp")
+                return []
             if self._time[camera].jumped(stamp):
                 self.detectors[camera].reset()
             try:
@@ -499,6 +504,9 @@ class AssociatorLogic:
                 frame = m.detections_from_msg(msg, camera)
             except UserError:
                 health.drop("decode")
+                return []
+            if not frame.stamp >= 0.0:  # (see DetectorLogic.on_image)
+                health.drop("stamp")
                 return []
             if self._time.jumped(frame.stamp):
                 self.stage = self._stage_cls(self.rig, self.association_params)
@@ -602,6 +610,9 @@ class TrackerLogic:
                 obs = m.observations_from_msg(msg)
             except UserError:
                 self.health.drop("decode")
+                return []
+            if not obs.stamp >= 0.0:  # (see DetectorLogic.on_image)
+                self.health.drop("stamp")
                 return []
             if self._time.jumped(obs.stamp):
                 self.stage = self._stage_cls(self.rig, self.tracking_params)

@@ -819,11 +819,10 @@ class CameraBank:
         with np.errstate(over="ignore", invalid="ignore"):
             n = np.sqrt(x * x + y * y + 1.0)
             b = np.stack([x / n, y / n, 1.0 / n], axis=1)
-        far = ~(n < np.inf)
-        if far.any():
+        if not np.maximum.reduce(n, initial=0.0) < np.inf:  # (NaN fails too: one C call)
             # An infinite pixel, or one so far off that |(x, y)|^2 overflows: no ray
             # (NaN, as the pixels a distorted model cannot undistort), not (0, 0, 0).
-            b[far] = np.nan
+            b[~(n < np.inf)] = np.nan
         if not self.any_fisheye:
             return b
         out[rows] = b
@@ -847,9 +846,10 @@ class CameraBank:
             with np.errstate(over="ignore", invalid="ignore"):
                 n = np.sqrt(np.einsum("ij,ij->i", h, h))
                 d = h / n[:, None]
-            far = ~(n < np.inf)
-            if far.any():
-                d[far] = np.nan  # (as in bearings: an infinite or overflowing pixel has no ray)
+            if not np.maximum.reduce(n, initial=0.0) < np.inf:
+                d[~(n < np.inf)] = (
+                    np.nan
+                )  # (as in bearings: an infinite or overflowing pixel has no ray)
             return d
         b = self.bearings(cam, uv)
         R = self.R.take(cam, axis=0)

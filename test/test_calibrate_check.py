@@ -87,6 +87,35 @@ def test_suspicious_values_are_warnings_not_errors(tmp_path, capsys):
     assert "only one camera" in err
 
 
+def test_a_lens_model_that_folds_inside_the_image_is_a_warning(tmp_path, capsys):
+    # k1 = -0.25 at f = 300 px turns back at about 0.77 (normalised), before the
+    # 640 px sensor's edge (1.07): the edge pixels have no ray, and the field of
+    # view is reported as n/a (null in JSON, which has no NaN) with a warning.
+    folded = Intrinsics.create(640, 480, 300.0, D=[-0.25, 0.0, 0.0, 0.0, 0.0], name="cam0")
+    fine = Intrinsics.create(640, 480, 300.0, name="cam1")
+    rig = Rig(
+        [
+            Camera("cam0", folded, Pose.look_at([0, 0, 1], [0, 100, 20])),
+            Camera("cam1", fine, Pose.look_at([5, 0, 1], [0, 100, 20])),
+        ]
+    )
+    save_rig(tmp_path, rig)
+    assert main(["calibrate", "check", str(tmp_path)]) == 0
+    out, err = capsys.readouterr()
+    assert "cam0.yaml: distortion_coefficients: the lens model cannot be inverted" in err
+    assert "cam1.yaml" not in err
+    assert "n/a / n/a / n/a" in out and "nan" not in out
+    assert main(["calibrate", "check", str(tmp_path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["cameras"][0]["fov_deg"] == {
+        "horizontal": None,
+        "vertical": None,
+        "diagonal": None,
+    }
+    assert summary["cameras"][1]["fov_deg"]["horizontal"] > 90.0
+    assert any("cannot be inverted" in w for w in summary["warnings"])
+
+
 # ------------------------------------------------------------------ --bag
 
 

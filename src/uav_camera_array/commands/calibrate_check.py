@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any, TextIO
@@ -58,7 +59,8 @@ def rig_summary(rig: Rig) -> dict[str, Any]:
     cameras = []
     for cam in rig:
         intr = cam.intrinsics
-        h, v, d = cam.fov_deg()
+        # (None where undefined: JSON has no NaN; rig_warnings says why.)
+        h, v, d = (a if math.isfinite(a) else None for a in cam.fov_deg())
         axis = cam.pose.rotation[:, 2]
         azimuth = float(np.degrees(np.arctan2(axis[0], axis[1])) % 360.0)
         elevation = float(np.degrees(np.arcsin(np.clip(axis[2], -1.0, 1.0))))
@@ -95,6 +97,15 @@ def rig_warnings(rig: Rig) -> list[str]:
             out.append(
                 f"{src / (cam.name + '.yaml')}: camera_matrix: principal point "
                 f"({intr.cx:.1f}, {intr.cy:.1f}) is off the {intr.width}x{intr.height} sensor"
+            )
+        fov = cam.fov_deg()
+        if not all(math.isfinite(a) for a in fov):
+            # A distortion polynomial that turns back before the sensor's edge (an
+            # over-fitted k2/k3): no ray exists for the pixels beyond the fold.
+            out.append(
+                f"{src / (cam.name + '.yaml')}: distortion_coefficients: the lens model "
+                "cannot be inverted out to the sensor's edge (it folds back inside the "
+                "image): pixels beyond the fold have no ray and the field of view is undefined"
             )
         if abs(intr.fy / intr.fx - 1.0) > ASPECT_WARN:
             out.append(
@@ -186,7 +197,10 @@ def format_summary(summary: dict[str, Any]) -> str:
     for c in cams:
         fov = c["fov_deg"]
         size = f"{c['width']}x{c['height']}"
-        fov_text = f"{fov['horizontal']:.2f} / {fov['vertical']:.2f} / {fov['diagonal']:.2f}"
+        fov_text = " / ".join(
+            "n/a" if fov[k] is None else f"{fov[k]:.2f}"
+            for k in ("horizontal", "vertical", "diagonal")
+        )
         pos = ", ".join(f"{x:8.2f}" for x in c["position"])
         pointing = f"{c['azimuth_deg']:.1f} / {c['elevation_deg']:.1f}"
         lines.append(

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import logging
 import os
+import warnings
 from pathlib import Path
 
 import pytest
@@ -18,3 +20,16 @@ REPO = Path(__file__).resolve().parents[1]
 def repo_root() -> Path:
     """The source checkout (config/, calib/, bags/ live here)."""
     return REPO
+
+
+@pytest.fixture
+def strict():
+    """RuntimeWarnings raise (the fuzz tests: a handled case prints none); the
+    package's own log warnings (skipped records, flooded frames) are expected and muted."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        logging.disable(logging.WARNING)
+        try:
+            yield
+        finally:
+            logging.disable(logging.NOTSET)

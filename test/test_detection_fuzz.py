@@ -8,9 +8,6 @@ finite and within the spot limit.
 
 from __future__ import annotations
 
-import logging
-import warnings
-
 import numpy as np
 import pytest
 from render_helpers import add_spots, noise_frame, quantise, random_centres
@@ -55,18 +52,6 @@ def _random_params(rng: np.random.Generator) -> SpotParams:
         roi_radius=int(rng.integers(1, 20)),
         psf_sigma=float(rng.choice([0, 1.5])),
     )
-
-
-@pytest.fixture
-def strict():
-    """RuntimeWarnings raise; the detectors' own log warnings (flooded frames) are expected."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        logging.disable(logging.WARNING)
-        try:
-            yield
-        finally:
-            logging.disable(logging.NOTSET)
 
 
 @pytest.mark.parametrize("seed", [1, 2])

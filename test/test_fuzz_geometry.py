@@ -12,9 +12,6 @@ NaN.
 
 from __future__ import annotations
 
-import logging
-import warnings
-
 import numpy as np
 import pytest
 
@@ -47,18 +44,6 @@ D_CHOICES = {
     ),
     "equidistant": ([0.0] * 4, [0.02, -0.005, 0.001, 0.0], [-0.05, 0.01, -0.002, 0.0001]),
 }
-
-
-@pytest.fixture
-def strict():
-    """RuntimeWarnings raise; the stages' own log warnings are expected."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        logging.disable(logging.WARNING)
-        try:
-            yield
-        finally:
-            logging.disable(logging.NOTSET)
 
 
 def _random_camera(rng: np.random.Generator, name: str, model: str | None = None) -> Camera:

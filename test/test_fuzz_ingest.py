@@ -12,8 +12,6 @@ its topic, and account for every input message.
 from __future__ import annotations
 
 import json
-import logging
-import warnings
 from types import SimpleNamespace
 
 import cv2
@@ -36,18 +34,6 @@ ENCODINGS = ["mono8", "MONO8", "8UC1", "mono16", "16UC1", "bgr8", "rgb8", "bgra8
 BYTES_PER_PIXEL = {"mono8": 1, "8uc1": 1, "mono16": 2, "16uc1": 2, "bgr8": 3, "rgb8": 3,
                    "bgra8": 4, "rgba8": 4, "bgr16": 6, "rgb16": 6, "8uc3": 3,
                    "bayer_rggb8": 1, "bayer_gbrg8": 1}  # fmt: skip
-
-
-@pytest.fixture
-def strict():
-    """RuntimeWarnings raise; the replay's own log warnings (the skipped records) are expected."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        logging.disable(logging.WARNING)
-        try:
-            yield
-        finally:
-            logging.disable(logging.NOTSET)
 
 
 def strict_json(path):

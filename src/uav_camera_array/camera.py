@@ -468,35 +468,35 @@ class Camera:
         return uv, J_point, np.concatenate([J_rot, -J_point], axis=2)
 
     def _project(self, Xc: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        # (A point next to the camera's plane, far off the image, can overflow the
-        # distortion polynomial or the pixel scaling: an infinite or NaN pixel and
-        # Jacobian, without a warning.)
-        with np.errstate(over="ignore", invalid="ignore"):
-            return self._project_model(Xc, jacobian)
+        # Points behind the camera and the zero-divisions of the fisheye's centre
+        # are masked below; a point next to the camera's plane, far off the image,
+        # can overflow the distortion polynomial or the pixel scaling: an infinite
+        # or NaN pixel and Jacobian. None of them prints a warning.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._project_unchecked(Xc, jacobian)
 
-    def _project_model(
+    def _project_unchecked(
         self, Xc: np.ndarray, jacobian: bool
     ) -> tuple[np.ndarray, np.ndarray | None]:
         intr = self.intrinsics
         X, Y, Z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            if intr.is_fisheye:
-                xd, yd, Jd, valid = self._fisheye_distort(X, Y, Z, jacobian)
+        if intr.is_fisheye:
+            xd, yd, Jd, valid = self._fisheye_distort(X, Y, Z, jacobian)
+        else:
+            valid = Z > 0
+            iz = 1.0 / np.where(valid, Z, 1.0)
+            x, y = X * iz, Y * iz
+            xd, yd, Jn = _pinhole_distort(intr.radial8, x, y, jacobian)
+            if jacobian:
+                assert Jn is not None
+                j00, j01, j11 = Jn
+                # Jn @ d(x, y)/d X_cam, with d(x, y)/d X_cam = [[1, 0, -x], [0, 1, -y]] / Z
+                a = j00 * iz
+                b = j01 * iz
+                c = j11 * iz
+                Jd = (a, b, -(a * x + b * y), b, c, -(b * x + c * y))
             else:
-                valid = Z > 0
-                iz = 1.0 / np.where(valid, Z, 1.0)
-                x, y = X * iz, Y * iz
-                xd, yd, Jn = _pinhole_distort(intr.radial8, x, y, jacobian)
-                if jacobian:
-                    assert Jn is not None
-                    j00, j01, j11 = Jn
-                    # Jn @ d(x, y)/d X_cam, with d(x, y)/d X_cam = [[1, 0, -x], [0, 1, -y]] / Z
-                    a = j00 * iz
-                    b = j01 * iz
-                    c = j11 * iz
-                    Jd = (a, b, -(a * x + b * y), b, c, -(b * x + c * y))
-                else:
-                    Jd = None
+                Jd = None
         uv = np.empty(X.shape + (2,))
         uv[:, 0] = intr.fx * xd + intr.cx
         if intr.skew:

@@ -434,13 +434,17 @@ def test_tracker_stage_survives_random_observations(seed, method, strict):
                 bad_cam[int(rng.integers(0, len(obs)))] = len(cams)
             else:
                 bad_t = float("nan")
-            before = stage.tracker.stamp
+            before = (stage.tracker.stamp, stage.framesets, stage.points, stage.rms_sum)
+            last_tri = stage.last_triangulation
             with pytest.raises(TrackingError if kind == 2 else TriangulationError):
                 stage.push(Observations(bad_t, group, bad_cam, bad_uv))
-            assert stage.tracker.stamp == before
-        if last is not None and t < last:
+            assert (stage.tracker.stamp, stage.framesets, stage.points, stage.rms_sum) == before
+            assert stage.last_triangulation is last_tri
+        if last is not None and t < last:  # a stale stamp: refused, statistics unchanged
+            before = (stage.framesets, stage.points, stage.rms_sum)
             with pytest.raises(TrackingError):
                 stage.push(obs)
+            assert (stage.framesets, stage.points, stage.rms_sum) == before
             continue
         _check_tracks(stage.push(obs), float(t))
         assert np.isfinite(stage.predict(float(t) + 0.05)).all()

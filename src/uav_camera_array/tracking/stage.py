@@ -160,16 +160,22 @@ class TrackerStage:
         camera indices outside the rig; the tracker is unchanged then.
         """
         tri = self.triangulate(obs)
-        self.last_triangulation = tri
-        self.framesets += 1
+        # The counters and last_triangulation move only once the tracker has taken
+        # the set: a stamp it refuses leaves the stage as it was, statistics included.
         if tri is None:
-            return self.tracker.step(obs.stamp, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+            tracks = self.tracker.step(obs.stamp, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+            self.last_triangulation = None
+            self.framesets += 1
+            return tracks
         ok = self.accepted(tri)
-        self.points += int(ok.sum())
-        self.rms_sum += float(np.sum(np.asarray(tri.rms)[ok]))
-        return self.tracker.step(
+        tracks = self.tracker.step(
             obs.stamp, np.asarray(tri.points)[ok], np.asarray(tri.covariance)[ok]
         )
+        self.last_triangulation = tri
+        self.framesets += 1
+        self.points += int(ok.sum())
+        self.rms_sum += float(np.sum(np.asarray(tri.rms)[ok]))
+        return tracks
 
     def predict(self, stamp: float) -> np.ndarray:
         """Confirmed tracks' positions (K, 3) at ``stamp``, for the associator's ghost resolution."""

@@ -187,3 +187,10 @@ def test_bad_input_exits_2_with_one_line(args, words, folder, tmp_path, capsys):
     assert main(["detect", *args, "-o", str(tmp_path / "x.csv"), "--camera", "cam0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0]
+
+
+def test_an_unwritable_output_is_one_line_naming_it(folder, tmp_path, capsys):
+    out = tmp_path / "no_such_dir" / "d.csv"
+    assert main(["detect", str(folder), "-o", str(out), "--camera", "cam0", "--fps", "5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and "cannot write" in err[0]

@@ -232,7 +232,10 @@ def _fmt(x: float) -> str:
 class _Writer:
     def __init__(self, target: str | Path | TextIO, header: tuple[str, ...]) -> None:
         if isinstance(target, str | Path):
-            self._handle: TextIO = open(target, "w", newline="")
+            try:
+                self._handle: TextIO = open(target, "w", newline="")
+            except OSError as exc:  # a missing directory, no permission: one line, not a traceback
+                raise CsvError(f"{target}: cannot write: {exc.strerror or exc}") from exc
             self._own = True
         else:
             self._handle, self._own = target, False

@@ -123,12 +123,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     track_ids: set[int] = set()
     rms_sum, n_points = 0.0, 0
-    try:
-        writer = (
-            RawWriter(args.out) if args.raw else TrackWriter(args.out, tentative=args.tentative)
-        )
-    except OSError as exc:
-        raise CsvError(f"{args.out}: cannot write: {exc.strerror or exc}") from exc
+    writer = RawWriter(args.out) if args.raw else TrackWriter(args.out, tentative=args.tentative)
     with writer, Progress("triangulate", total=len(frames), unit="frames") as bar:
 
         def handle(obs) -> None:

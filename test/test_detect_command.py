@@ -51,6 +51,29 @@ def folder(tmp_path: Path) -> Path:
     return d
 
 
+def test_numeric_file_names_are_the_stamps(tmp_path, caplog):
+    d = tmp_path / "stamped"
+    d.mkdir()
+    stamps = [1700000000.0 + 0.05 * i for i in range(N_FRAMES)]
+    # Written in a scrambled order, and with names whose text order is not their time order.
+    for i in (3, 0, 5, 1, 4, 2):
+        cv2.imwrite(str(d / f"{stamps[i]:.2f}.png"), _frames()[i])
+    out = tmp_path / "d.csv"
+    assert main(["detect", str(d), "-o", str(out), "--camera", "cam0", "--fps", "7"]) == 0
+    _check(out, stamps)
+    assert "--fps 7 is not used" in caplog.text
+
+
+def test_names_are_in_natural_order_at_fps(tmp_path):
+    d = tmp_path / "numbered"
+    d.mkdir()
+    for i, img in enumerate(_frames()):  # frame9.png ... frame14.png: "frame10" < "frame9" as text
+        cv2.imwrite(str(d / f"frame{9 + i}.png"), img)
+    out = tmp_path / "d.csv"
+    assert main(["detect", str(d), "-o", str(out), "--camera", "cam0", "--fps", "5"]) == 0
+    _check(out, [i / 5 for i in range(N_FRAMES)])
+
+
 def _bag(tmp_path: Path, compressed: bool) -> Path:
     types = rosbags_types()
     path = tmp_path / ("bag_c" if compressed else "bag_r")

@@ -50,7 +50,7 @@ from .errors import UserError
 log = logging.getLogger(__name__)
 
 PIXEL_FORMATS = ("GREY", "Y16", "YUYV", "MJPG")
-IMAGE_SUFFIXES = (".png", ".pgm", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
+IMAGE_SUFFIXES = (".png", ".pgm", ".ppm", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".webp")
 
 # V4L2_CID_EXPOSURE_ABSOLUTE counts in units of 100 us; V4L2_EXPOSURE_MANUAL = 1
 # and V4L2_EXPOSURE_APERTURE_PRIORITY = 3 in the V4L2_CID_EXPOSURE_AUTO menu.
@@ -486,6 +486,28 @@ def _natural_key(path: Path) -> list:
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name)]
 
 
+def list_image_folder(folder: Path, fps: float) -> tuple[list[Path], np.ndarray, str]:
+    """The images of a folder in time order, their media times (s) and how they were timed.
+
+    Names that are all distinct numbers are the stamps, s (``1700000000.05.png``):
+    ordered by value, times = the numbers, timing ``"file names"``. Otherwise the
+    files are in natural name order (``2.png`` before ``10.png``), one every
+    ``1 / fps`` s from 0, timing ``"folder_fps"``. The same rule for the live
+    image-folder source and ``uav-camera-array detect``.
+    """
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    stems = [_as_float(p.stem) for p in files]
+    if files and all(v is not None for v in stems) and len(set(stems)) == len(stems):
+        order = np.argsort(np.asarray(stems, dtype=np.float64), kind="stable")
+        return (
+            [files[i] for i in order],
+            np.asarray(stems, dtype=np.float64)[order],
+            "file names",
+        )
+    files.sort(key=_natural_key)
+    return files, np.arange(len(files), dtype=np.float64) / fps, "folder_fps"
+
+
 class ImageFolderSource:
     """Images of a folder in name order, paced by numeric stems (s) or at ``fps``."""
 
@@ -518,17 +540,7 @@ class ImageFolderSource:
         self._t_first = 0.0
 
     def _listing(self) -> tuple[list[Path], np.ndarray, str]:
-        files = [p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
-        stems = [_as_float(p.stem) for p in files]
-        if files and all(v is not None for v in stems) and len(set(stems)) == len(stems):
-            order = np.argsort(np.asarray(stems, dtype=np.float64))
-            return (
-                [files[i] for i in order],
-                np.asarray(stems, dtype=np.float64)[order],
-                "file names",
-            )
-        files.sort(key=_natural_key)
-        return files, np.arange(len(files), dtype=np.float64) / self.fps, "folder_fps"
+        return list_image_folder(self.path, self.fps)
 
     def _key(self, i: int) -> tuple:
         if self.settings.get("timing") == "file names":

@@ -21,6 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..capture import IMAGE_SUFFIXES, list_image_folder
 from ..config import load_parameters, unflatten
 from ..csvio import DetectionWriter
 from ..detection import DetectionError, make_detector
@@ -30,7 +31,6 @@ from ..types import DetectionFrame
 
 log = logging.getLogger(__name__)
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".webp")
 NODE = "detector"
 
 
@@ -107,7 +107,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         metavar="F",
-        help="frame rate for stamps = index / F (image folders; videos default to their own timestamps)",
+        help="frame rate for stamps = index / F (image folders whose names are not all numeric stamps;"
+        " videos default to their own timestamps)",
     )
     parser.set_defaults(func=run)
 
@@ -209,26 +210,31 @@ def _is_bag(path: Path) -> bool:
 
 
 def _folder_frames(folder: Path, fps: float | None) -> tuple[Iterator[Frame], int, str]:
-    files = sorted(
-        p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
-    )
+    # The live image-folder source's rule: numeric names are the stamps, else
+    # natural name order (2.png before 10.png) at --fps.
+    files, times, timing = list_image_folder(folder, fps or 1.0)
     if not files:
         raise DetectError(
             f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) and no metadata.yaml (not a bag)"
         )
-    if fps is None:
-        log.warning("%s: no --fps given; stamps are frame indices (1 frame per second)", folder)
-        fps = 1.0
+    if timing == "file names" and fps is not None:
+        log.warning("%s: the file names are stamps; --fps %g is not used", folder, fps)
+    elif timing != "file names" and fps is None:
+        log.warning(
+            "%s: no --fps given and the file names are not all stamps;"
+            " stamps are frame indices (1 frame per second)",
+            folder,
+        )
 
     def frames() -> Iterator[Frame]:
-        for i, path in enumerate(files):
+        for stamp, path in zip(times.tolist(), files):
             img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             problem = (
                 ""
                 if img is not None
                 else "cannot be decoded as an image (truncated or not an image?)"
             )
-            yield Frame(i / fps, img, str(path), problem)
+            yield Frame(stamp, img, str(path), problem)
 
     return frames(), len(files), f"{folder} ({len(files)} images)"
 

@@ -115,7 +115,7 @@ def test_unreadable_and_invalid_files_name_the_path(tmp_path):
         load_scenario(tmp_path / "nope.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("cameras: [\n")
-    with pytest.raises(ScenarioError, match="bad.yaml: not valid YAML"):
+    with pytest.raises(ScenarioError, match=r"bad.yaml: not valid YAML \(line 2\): "):
         load_scenario(bad)
     good = tmp_path / "good.yaml"
     good.write_text(yaml.safe_dump(minimal()))

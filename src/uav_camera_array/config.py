@@ -79,6 +79,18 @@ def param(
     return dataclasses.field(default=default, metadata=meta)
 
 
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """One line for a YAML syntax error: `` (line N): problem`` (PyYAML's first line when it has no mark).
+
+    For the messages ``<file>: not valid YAML<this>`` of every YAML reader
+    (parameter files, calibration, scenarios).
+    """
+    mark = getattr(exc, "problem_mark", None)
+    where = f" (line {mark.line + 1})" if mark is not None else ""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    return f"{where}: {problem}"
+
+
 def load_parameter_files(paths: Iterable[str | Path]) -> dict[str, dict[str, Any]]:
     """Read ROS 2 parameter files; returns ``{node_name: ros__parameters}``.
 
@@ -92,7 +104,7 @@ def load_parameter_files(paths: Iterable[str | Path]) -> dict[str, dict[str, Any
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from exc
+            raise ConfigError(f"{path}: not valid YAML{yaml_problem(exc)}") from exc
         if doc is None:
             continue
         if not isinstance(doc, dict):

@@ -38,6 +38,7 @@ import numpy as np
 import yaml
 
 from ..camera import MODELS, N_COEFFS, Camera, CameraError, Intrinsics, Pose
+from ..config import yaml_problem
 from ..errors import UserError
 
 log = logging.getLogger(__name__)
@@ -87,10 +88,7 @@ def _read_yaml(path: Path) -> Any:
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise CalibrationError(f"{path}: not valid YAML{where}: {problem}") from exc
+        raise CalibrationError(f"{path}: not valid YAML{yaml_problem(exc)}") from exc
 
 
 def _float_text(x: float) -> str:

@@ -60,6 +60,7 @@ import numpy as np
 import yaml
 
 from ..camera import MODELS, N_COEFFS, Camera, Intrinsics, Pose
+from ..config import yaml_problem
 from ..errors import UserError
 from .trajectory import Circle, GlideSlope, Trajectory, TrajectoryError, Waypoints
 
@@ -596,5 +597,5 @@ def load_scenario(path: str | Path) -> Scenario:
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from exc
+        raise ScenarioError(f"{path}: not valid YAML{yaml_problem(exc)}") from exc
     return parse_scenario(doc, str(path))

@@ -72,6 +72,33 @@ def test_bad_input_is_one_line_naming_the_file_and_exit_2(tmp_path):
     )
 
 
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["triangulate"], "the following arguments are required"),
+        (["replay", "bag", "--workers", "abc"], "--workers: invalid int value"),
+        (["bogus"], "invalid choice: 'bogus'"),
+    ],
+)
+def test_usage_errors_are_one_line_too(argv, words, capsys):
+    with pytest.raises(SystemExit) as done:
+        cli.main(argv)
+    assert done.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("uav-camera-array") and words in lines[0]
+    assert "--help)" in lines[0]
+
+
+def test_python_dash_m_runs_the_command_line():
+    run = subprocess.run(
+        [sys.executable, "-m", "uav_camera_array", "--version"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0 and run.stdout.startswith("uav-camera-array ")
+
+
 def test_a_reader_that_leaves_early_is_not_an_error():
     # `uav-camera-array calibrate check calib --json | head -c 10`
     proc = subprocess.Popen(

@@ -38,8 +38,21 @@ COMMANDS = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with CONTRACTS.md's one-line reason for a usage error (no usage block).
+
+    ``uav-camera-array triangulate: error: the following arguments are required:
+    DETECTIONS, --calib, -o (see uav-camera-array triangulate --help)``, exit 2 as
+    argparse does. Sub-command parsers are of this class too (argparse makes them
+    with the parent's class).
+    """
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="uav-camera-array",
         description="A ground array of cameras as a position sensor for UAVs.",
     )

@@ -83,6 +83,7 @@ def test_track_option_picks_another_track(tracks_csv, fast_config):
         (["{csv}", "--connection", "bogus:xx"], "--connection: 'bogus:xx': unknown scheme"),
         (["{csv}", "--connection", "/dev/nonexistent-tty,57600"], "--connection: cannot open"),
         (["{csv}", "--connection", "udpout:127.0.0.1:9", "--speed", "0"], "--speed"),
+        (["{csv}", "--connection", "udpout:127.0.0.1:9", "--wait", "-3"], "--wait"),
         (["{csv}", "--connection", "udpout:127.0.0.1:9", "--track", "3"], "track 3 has no rows"),
     ],
     ids=[
@@ -91,6 +92,7 @@ def test_track_option_picks_another_track(tracks_csv, fast_config):
         "bad-scheme",
         "absent-serial",
         "bad-speed",
+        "negative-wait",
         "absent-track",
     ],
 )

@@ -114,6 +114,8 @@ def _node_parameters(paths: list[Path]) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     if not args.speed > 0 or not np.isfinite(args.speed):
         raise UplinkCommandError(f"--speed: must be a positive number, got {args.speed}")
+    if not args.wait >= 0 or not np.isfinite(args.wait):
+        raise UplinkCommandError(f"--wait: must be a number of seconds >= 0, got {args.wait}")
     try:
         parse_connection(args.connection)
     except LinkError as exc:

@@ -398,6 +398,90 @@ def test_tracks_round_trip_keeps_position_velocity_sigma_and_id():
         assert got.sigma == pytest.approx(want.sigma, rel=1e-6)
 
 
+# Track ids grow with every tentative track; float32 holds integers exactly only up
+# to 2**24, so these neighbours are the first pair a float32 id field would merge.
+BIG_IDS = [2**24, 2**24 + 1, 2**31 + 7, 2**32 - 1]
+
+
+def old_float32_cloud(stamp, columns):
+    """A cloud as the first releases wrote every layout: each field FLOAT32, 4 bytes apart."""
+    names = list(columns)
+    table = np.column_stack([np.asarray(columns[n], "<f4") for n in names])
+    fields = [T.new("sensor_msgs/msg/PointField", name=n, offset=4 * i, datatype=7, count=1)
+              for i, n in enumerate(names)]  # fmt: skip
+    return T.new(
+        "sensor_msgs/msg/PointCloud2", header=M.header_to_msg(stamp, "map", T), height=1,
+        width=table.shape[0], fields=fields, is_bigendian=False, point_step=4 * len(names),
+        row_step=4 * len(names) * table.shape[0], data=T.uint8_array(table), is_dense=True,
+    )  # fmt: skip
+
+
+def test_observation_and_track_layouts_keep_the_contract_field_names_and_order():
+    obs = cdr(M.observations_to_msg(Observations(1.0, [0], [1], [[1.0, 2.0]]), T))
+    tracks = cdr(M.tracks_to_msg(TrackSet(1.0, (track(),)), T))
+    assert [f.name for f in obs.fields] == ["group", "camera", "u", "v"]
+    assert [f.name for f in tracks.fields] == ["x", "y", "z", "vx", "vy", "vz", "sigma", "id"]
+
+
+def test_observation_group_and_camera_are_uint32_fields():
+    obs = Observations(1.0, [0, 1], [2, 0], [[1.0, 2.0], [3.0, 4.0]])
+    msg = cdr(M.observations_to_msg(obs, T))
+    assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [
+        ("group", 0, 6, 1), ("camera", 4, 6, 1), ("u", 8, 7, 1), ("v", 12, 7, 1)
+    ]  # fmt: skip
+    assert (msg.point_step, msg.row_step, msg.width, msg.is_dense, len(msg.data)) == (16, 32, 2, True, 32)  # fmt: skip
+
+
+def test_track_id_is_a_uint32_field_after_the_float32_state():
+    msg = cdr(M.tracks_to_msg(TrackSet(1.0, (track(3), track(4))), T))
+    float32_state = [(4 * i, 7, 1) for i in range(7)]
+    assert [(f.offset, f.datatype, f.count) for f in msg.fields] == float32_state + [(28, 6, 1)]
+    assert (msg.point_step, msg.row_step, msg.width, msg.is_dense, len(msg.data)) == (32, 64, 2, True, 64)  # fmt: skip
+
+
+def test_track_ids_beyond_float32_precision_survive_the_round_trip():
+    ts = TrackSet(1.0, tuple(track(i) for i in BIG_IDS))
+    back = M.tracks_from_msg(cdr(M.tracks_to_msg(ts, T)))
+    assert [t.track_id for t in back.tracks] == BIG_IDS
+
+
+def test_observation_groups_and_cameras_beyond_float32_precision_survive_the_round_trip():
+    obs = Observations(2.0, BIG_IDS, BIG_IDS[::-1], np.zeros((4, 2)))
+    back = M.observations_from_msg(cdr(M.observations_to_msg(obs, T)))
+    assert back.group.tolist() == BIG_IDS and back.camera.tolist() == BIG_IDS[::-1]
+
+
+@pytest.mark.parametrize("tid", [-1, 2**32])
+def test_a_track_id_outside_uint32_is_refused_not_wrapped(tid):
+    with pytest.raises(M.MessageError, match=f"field id: {tid} does not fit uint32"):
+        M.tracks_to_msg(TrackSet(1.0, (track(tid),)), T)
+
+
+def test_a_negative_observation_group_is_refused_not_wrapped():
+    with pytest.raises(M.MessageError, match="field group: -1 does not fit uint32"):
+        M.observations_to_msg(Observations(1.0, [-1], [0], [[1.0, 2.0]]), T)
+
+
+def test_an_old_all_float32_tracks_cloud_still_reads():
+    cols = {"x": [1.5, -2.0], "y": [2.5, 0.0], "z": [30.0, 40.0], "vx": [0.5, 0.0],
+            "vy": [0.0, 0.0], "vz": [0.0, -1.0], "sigma": [0.25, 0.5], "id": [7.0, 2.0**24]}  # fmt: skip
+    back = M.tracks_from_msg(cdr(old_float32_cloud(4.0, cols)), "/ground_truth/tracks")
+    assert [t.track_id for t in back.tracks] == [7, 2**24]
+    np.testing.assert_array_equal(
+        [t.position for t in back.tracks], [[1.5, 2.5, 30.0], [-2.0, 0.0, 40.0]]
+    )
+    np.testing.assert_array_equal([t.velocity for t in back.tracks], [[0.5, 0, 0], [0, 0, -1.0]])
+    assert [t.sigma for t in back.tracks] == [0.25, 0.5]
+
+
+def test_an_old_all_float32_observations_cloud_still_reads():
+    cols = {"group": [0.0, 0.0, 1.0], "camera": [0.0, 3.0, 1.0],
+            "u": [1.5, 2.5, 3.5], "v": [4.0, 5.0, 6.0]}  # fmt: skip
+    back = M.observations_from_msg(cdr(old_float32_cloud(4.0, cols)))
+    assert (back.group.tolist(), back.camera.tolist()) == ([0, 0, 1], [0, 3, 1])
+    np.testing.assert_array_equal(back.uv, [[1.5, 4.0], [2.5, 5.0], [3.5, 6.0]])
+
+
 # --------------------------------------------------------------------------- poses
 
 

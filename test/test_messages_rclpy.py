@@ -145,6 +145,17 @@ def test_point_clouds_build_and_read_back(rclpy_like):
     assert M.tracks_from_msg(M.tracks_to_msg(ts, rclpy_like)).tracks[0].track_id == 2
 
 
+def test_integer_point_fields_build_as_uint32_and_keep_ids_beyond_float32(rclpy_like):
+    # 2**24 + 1 is the first integer float32 cannot hold.
+    ts = TrackSet(3.5, (track(2**24), track(2**24 + 1)))
+    msg = M.tracks_to_msg(ts, rclpy_like)
+    assert [f.datatype for f in msg.fields] == [7] * 7 + [6]
+    assert [t.track_id for t in M.tracks_from_msg(msg).tracks] == [2**24, 2**24 + 1]
+    obs = Observations(2.0, np.array([2**24 + 1]), np.array([2**24 + 3]), np.array([[1.0, 2.0]]))
+    back = M.observations_from_msg(M.observations_to_msg(obs, rclpy_like))
+    assert (back.group.tolist(), back.camera.tolist()) == ([2**24 + 1], [2**24 + 3])
+
+
 def test_poses_odometry_markers_diagnostics_and_tf_build(rclpy_like):
     t = track()
     assert M.pose_to_msg(t, rclpy_like).pose.position.x == 1.0

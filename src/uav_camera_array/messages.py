@@ -9,9 +9,11 @@ tests, the simulator and bag writing) or :func:`rclpy_types` (the ROS message
 packages, only importable on a ROS machine).
 
 Layouts follow CONTRACTS.md: detections are ``PointCloud2`` with float32 fields
-``u v area intensity``, observations ``group camera u v``, tracks
-``x y z vx vy vz sigma id`` in frame ``map``; compressed images are PNG with the
-``mono8; png compressed`` format string that ``image_transport`` writes.
+``u v area intensity``, observations ``group camera u v`` (uint32, uint32, float32,
+float32), tracks ``x y z vx vy vz sigma id`` (float32 but ``id`` uint32) in frame
+``map``; compressed images are PNG with the ``mono8; png compressed`` format string
+that ``image_transport`` writes. Readers go by each field's datatype and offset, so
+clouds of the first releases (every field float32) still read.
 """
 
 from __future__ import annotations
@@ -54,7 +56,17 @@ POINTFIELD_DTYPES: dict[int, str] = {
     7: "f4",  # FLOAT32
     8: "f8",  # FLOAT64
 }
+UINT32 = 6
 FLOAT32 = 7
+
+# Integer fields are exact integers: float32 holds integers exactly only up to 2**24,
+# and track ids (one per tentative track, so they grow with clutter) pass that on a
+# long session, after which neighbouring ids merge. uint32 because every value is
+# non-negative: track ids count up from 1 (the configs use -1 for "any track"),
+# groups are indices in a frame set and cameras indices in the camera list; it is
+# also PCL's type for a point's ``label``. A value outside 0 .. 2**32 - 1 is refused.
+OBSERVATION_DATATYPES: dict[str, int] = {"group": UINT32, "camera": UINT32}
+TRACK_DATATYPES: dict[str, int] = {"id": UINT32}
 
 
 # --------------------------------------------------------------------------- bindings
@@ -554,29 +566,101 @@ def camera_info_from_msg(msg: Any, name: str = "") -> Any:
 # --------------------------------------------------------------------------- point clouds
 
 
-def pointcloud_to_msg(
-    stamp: float, frame_id: str, columns: Mapping[str, np.ndarray], types: MessageTypes
-) -> Any:
-    """An unordered ``sensor_msgs/PointCloud2`` (height 1) with one float32 field per column.
+def _does_not_fit(what: str, name: str, value: Any, kind: str) -> MessageError:
+    info = np.iinfo(kind)
+    return MessageError(
+        f"{what}: field {name}: {value} does not fit {np.dtype(kind).name} ({info.min} .. {info.max})"
+    )
 
-    Fields are packed in the given order at 4-byte offsets, little-endian,
-    ``point_step = 4 * len(columns)``; ``is_dense`` is true when no value is NaN.
-    Raises :class:`MessageError` if the columns differ in length.
+
+def _int64_column(values: Sequence[int], name: str, kind: str, what: str) -> np.ndarray:
+    """Python ints (track ids) as int64, refusing any outside ``kind`` before NumPy overflows."""
+    info = np.iinfo(kind)
+    for value in values:
+        if not info.min <= int(value) <= info.max:
+            raise _does_not_fit(what, name, int(value), kind)
+    return np.array([int(v) for v in values], dtype=np.int64)
+
+
+def _integer_column(values: Any, kind: str, name: str, what: str) -> np.ndarray:
+    """``values`` as exact integers of NumPy ``kind``; refuses what would round or wrap."""
+    col = np.asarray(values).reshape(-1)
+    info = np.iinfo(kind)
+    if col.size == 0:
+        return col.astype(kind)
+    if col.dtype.kind in "iub":
+        bad = (col < info.min) | (col > info.max)
+    elif col.dtype.kind == "f":
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(col) | (col != np.rint(col)) | (col < info.min) | (col > info.max)
+    else:
+        raise MessageError(f"{what}: field {name}: {col.dtype} values are not integers")
+    if bad.any():
+        value = col[np.flatnonzero(bad)[0]]
+        raise _does_not_fit(what, name, int(value) if col.dtype.kind in "iub" else value, kind)
+    return col.astype(kind)
+
+
+def pointcloud_to_msg(
+    stamp: float,
+    frame_id: str,
+    columns: Mapping[str, np.ndarray],
+    types: MessageTypes,
+    datatypes: Mapping[str, int] | None = None,
+    what: str = "sensor_msgs/PointCloud2",
+) -> Any:
+    """An unordered ``sensor_msgs/PointCloud2`` (height 1) with one field per column.
+
+    A column's field has the PointField datatype ``datatypes[name]`` (FLOAT32 for a
+    column not named there). Fields are packed in the given order without padding,
+    little-endian, ``point_step`` the sum of their sizes; ``is_dense`` is true when no
+    value is NaN. Integer fields take only values they hold exactly. Raises
+    :class:`MessageError` (naming ``what`` and the field) if the columns differ in
+    length, a datatype is unknown or an integer value does not fit its field.
     """
+    datatypes = datatypes or {}
     names = list(columns)
     n = int(np.asarray(columns[names[0]]).shape[0]) if names else 0
-    table = np.empty((n, len(names)), dtype="<f4")
-    for i, name in enumerate(names):
-        col = np.asarray(columns[name], dtype=np.float64).reshape(-1)
+    kinds, offsets, step = [], [], 0
+    for name in names:
+        datatype = int(datatypes.get(name, FLOAT32))
+        kind = POINTFIELD_DTYPES.get(datatype)
+        if kind is None:
+            raise MessageError(f"{what}: field {name}: unknown PointField datatype {datatype}")
+        kinds.append(kind)
+        offsets.append(step)
+        step += np.dtype(kind).itemsize
+    table = np.zeros(
+        n,
+        dtype=np.dtype(
+            {
+                "names": names,
+                "formats": ["<" + k for k in kinds],
+                "offsets": offsets,
+                "itemsize": step,
+            }
+        ),
+    )
+    dense = True
+    for name, kind in zip(names, kinds):
+        col = np.asarray(columns[name]).reshape(-1)
         if col.shape[0] != n:
-            raise MessageError(
-                f"sensor_msgs/PointCloud2: column {name} has {col.shape[0]} values, expected {n}"
-            )
-        table[:, i] = col
-    step = 4 * len(names)
+            raise MessageError(f"{what}: column {name} has {col.shape[0]} values, expected {n}")
+        if kind[0] == "f":
+            col = col.astype(np.float64)
+            dense = dense and bool(np.isfinite(col).all())
+        else:
+            col = _integer_column(col, kind, name, what)
+        table[name] = col
     fields = [
-        types.new("sensor_msgs/msg/PointField", name=name, offset=4 * i, datatype=FLOAT32, count=1)
-        for i, name in enumerate(names)
+        types.new(
+            "sensor_msgs/msg/PointField",
+            name=name,
+            offset=int(offset),
+            datatype=int(datatypes.get(name, FLOAT32)),
+            count=1,
+        )
+        for name, offset in zip(names, offsets)
     ]
     return types.new(
         "sensor_msgs/msg/PointCloud2",
@@ -587,8 +671,8 @@ def pointcloud_to_msg(
         is_bigendian=False,
         point_step=int(step),
         row_step=int(step * n),
-        data=types.uint8_array(table),
-        is_dense=bool(np.isfinite(table).all()),
+        data=types.uint8_array(table.view(np.uint8)),
+        is_dense=dense,
     )
 
 
@@ -597,7 +681,9 @@ def pointcloud_columns(
 ) -> dict[str, np.ndarray]:
     """Float64 columns ``names`` of a ``PointCloud2``, honouring its field offsets and datatypes.
 
-    Padding, extra fields, any field order, either byte order and padded rows
+    Float64 holds every integer of the PointField integer types (at most 32 bits)
+    exactly, so a uint32 id reads back unchanged, as does one of an old all-float32
+    cloud. Padding, extra fields, any field order, either byte order and padded rows
     (``row_step > width * point_step``) are all read correctly. Raises
     :class:`MessageError` naming the missing field or the inconsistent size.
     """
@@ -653,7 +739,9 @@ def pointcloud_columns(
     return out
 
 
-# Integer columns (ids, indices) travel as float32; beyond this they are no int64.
+# Integer columns (ids, indices) are uint32 fields, but an old cloud (every field
+# float32) or a foreign one may carry them as floats of any size: beyond this they are
+# no int64.
 _INT_LIMIT = 2.0**63
 
 
@@ -701,9 +789,15 @@ def detections_from_msg(msg: Any, camera: str) -> DetectionFrame:
 
 
 def observations_to_msg(obs: Observations, types: MessageTypes, frame_id: str = "map") -> Any:
-    """``/uav/observations``: PointCloud2 float32 ``group camera u v`` at the frame set's stamp."""
+    """``/uav/observations``: PointCloud2 ``group camera u v`` at the frame set's stamp.
+
+    ``group`` and ``camera`` are uint32 fields, ``u v`` float32. Raises
+    :class:`MessageError` for a group or camera outside 0 .. 2**32 - 1.
+    """
     cols = {"group": obs.group, "camera": obs.camera, "u": obs.uv[:, 0], "v": obs.uv[:, 1]}
-    return pointcloud_to_msg(obs.stamp, frame_id, cols, types)
+    return pointcloud_to_msg(
+        obs.stamp, frame_id, cols, types, OBSERVATION_DATATYPES, "/uav/observations"
+    )
 
 
 def observations_from_msg(msg: Any) -> Observations:
@@ -726,7 +820,12 @@ def observations_from_msg(msg: Any) -> Observations:
 def tracks_to_msg(
     tracks: TrackSet, types: MessageTypes, frame_id: str = "map", include_tentative: bool = False
 ) -> Any:
-    """``/uav/tracks``: PointCloud2 float32 ``x y z vx vy vz sigma id`` (confirmed tracks unless asked)."""
+    """``/uav/tracks``: PointCloud2 ``x y z vx vy vz sigma id`` (confirmed tracks unless asked).
+
+    The state and ``sigma`` are float32 fields, ``id`` a uint32 one (exact for every
+    id). Also the ``/ground_truth/tracks`` layout. Raises :class:`MessageError` for
+    an id outside 0 .. 2**32 - 1.
+    """
     rows = [t for t in tracks.tracks if t.confirmed or include_tentative]
     pos = np.array([t.position for t in rows]).reshape(-1, 3)
     vel = np.array([t.velocity for t in rows]).reshape(-1, 3)
@@ -734,9 +833,11 @@ def tracks_to_msg(
         "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
         "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
         "sigma": np.array([t.sigma for t in rows]),
-        "id": np.array([t.track_id for t in rows], dtype=np.float64),
+        "id": _int64_column([t.track_id for t in rows], "id", "uint32", "tracks PointCloud2"),
     }  # fmt: skip
-    return pointcloud_to_msg(tracks.stamp, frame_id, cols, types)
+    return pointcloud_to_msg(
+        tracks.stamp, frame_id, cols, types, TRACK_DATATYPES, "tracks PointCloud2"
+    )
 
 
 def tracks_from_msg(msg: Any, topic: str = "/uav/tracks") -> TrackSet:

@@ -18,7 +18,7 @@ camera_capture:
     gain: -1.0                      # driver units; -1 = leave the driver's value
     # Frames are stamped with the driver's buffer time when it is plausible, otherwise
     # with the time they arrive; this shifts every stamp to mid-exposure (run time).
-    stamp_offset: 0.0               # s, e.g. -exposure/2 for start-of-exposure stamps
+    stamp_offset: 0.0               # s: -exposure/2 for start-of-frame (end-of-exposure) driver stamps, +exposure/2 for start-of-exposure ones
     # Files and simulator.
     rate: 1.0                       # playback speed; 0 = as fast as possible
     loop: false                     # restart video files and image folders at their end

@@ -28,7 +28,7 @@ tracker:
     static_max_z: 2.0               # m, world z
     static_radius: 1.0              # m
     triangulation:
-      method: "lm"                  # lm: DLT + Levenberg-Marquardt; rays: weighted ray intersection (fast)
+      method: "lm"                  # lm: DLT + Levenberg-Marquardt; rays: weighted ray intersection (near-ML, faster on large rigs)
       sigma_px: 0.5                 # px, detection noise; scales the covariance
       robust: true                  # drop a view far off the rest and re-solve
       max_rms_px: 3.0               # px; groups triangulating worse are dropped

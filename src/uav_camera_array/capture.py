@@ -104,8 +104,8 @@ class CaptureParams:
     gain: float = param(-1.0, "V4L2 gain in driver units (-1: leave as it is)", min=-1.0)
     stamp_offset: float = param(
         0.0,
-        "added to each frame's time to reach mid-exposure, s (e.g. -exposure/2 for "
-        "start-of-frame driver stamps)",
+        "added to each frame's time to reach mid-exposure, s (-exposure/2 for start-of-frame, "
+        "i.e. end-of-exposure, driver stamps such as UVC's; +exposure/2 for start-of-exposure ones)",
         min=-1.0,
         max=1.0,
         dynamic=True,

@@ -256,3 +256,15 @@ def test_bag_config_folder_sets_the_detector_for_the_scene(tmp_path, capsys, mod
     shipped = config.unflatten(config.load_parameters([shipped_dir / "detector.yaml"], "detector"))
     assert got == {**shipped, "method": method}
     assert f"--config {folder}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("uav_id", [-4, 2**32])
+def test_a_uav_id_the_uint32_truth_id_field_cannot_hold_is_refused_before_writing(
+    tmp_path, uav_id, capsys
+):
+    doc = {**SCENARIO, "uavs": [{**SCENARIO["uavs"][0], "id": uav_id}]}
+    path = tmp_path / "bad_id.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    assert main(["simulate", str(path), "-o", str(tmp_path / "bag")]) != 0
+    assert f"uavs[0].id: {uav_id} is outside 0 .. 4294967295" in capsys.readouterr().err
+    assert not (tmp_path / "bag").exists()

@@ -40,7 +40,7 @@ from ..csvio import TruthWriter
 from ..progress import Progress
 from ..types import TrackEstimate, TrackSet
 from .render import CameraRenderer
-from .scenario import CalibrationError, CameraSpec, Scenario
+from .scenario import CalibrationError, CameraSpec, Scenario, ScenarioError
 from .trajectory import sample
 
 TRUTH_TOPIC = "/ground_truth/tracks"
@@ -162,6 +162,14 @@ def simulate(
     out = Path(out)
     if out.exists():
         raise BagError(f"{out}: exists already; remove it or choose another output path")
+    # The truth cloud's id field is uint32 (the /uav/tracks layout): refuse an id it
+    # cannot hold now, not with a half-written bag at the first truth sample.
+    for i, uav in enumerate(scenario.uavs):
+        if not 0 <= uav.id < 2**32:
+            raise ScenarioError(
+                f"{scenario.source or scenario.name}: uavs[{i}].id: {uav.id} is outside "
+                f"0 .. {2**32 - 1} (the uint32 id field of {TRUTH_TOPIC})"
+            )
     if duration is not None:
         scenario = replace(scenario, duration=float(duration))
     if seed is not None:

@@ -378,3 +378,48 @@ def test_topic_plan_prefers_raw_images_and_reports_superseded_detections():
     assert plan.superseded == {"/cam0/detections": "cam0"}
     assert set(plan.unknown) == {"/cam0/image_raw/compressed", "/cam9/image_raw"}
     assert set(plan.passive) == {"/cam0/camera_info", "/tf_static"}
+
+
+def test_evaluation_plots_count_seconds_from_the_first_stamp_and_draw_truth_over_tracks(
+    replayed,
+):
+    # Absolute stamps (T0 = 1.7e9 s) showed as "+1.7e9" on the time axis, and the
+    # truth line, drawn first, vanished under the track markers it is compared to.
+    from uav_camera_array import evaluation
+
+    result, _ = replayed
+    figs = evaluation.figures(result.evaluation)
+    try:
+        assert list(figs) == list(evaluation.PLOT_NAMES)
+        for name in ("top_view.png", "altitude.png"):
+            ax = figs[name].axes[0]
+            truth = [ln for ln in ax.get_lines() if ln.get_linestyle() == "-"]
+            tracks = [ln for ln in ax.get_lines() if ln.get_marker() == "."]
+            assert truth and tracks, name
+            assert min(ln.get_zorder() for ln in truth) > max(ln.get_zorder() for ln in tracks)
+        for name in ("altitude.png", "error.png"):
+            ax = figs[name].axes[0]
+            t = np.concatenate([ln.get_xdata() for ln in ax.get_lines()])
+            # The 3 s flight, counted from its first stamp (errors start at the first match).
+            assert 0.0 <= t.min() < 0.5 and t.max() < 3.0, name
+            assert "first stamp" in ax.get_xlabel() and f"{T0:.3f}" in ax.get_xlabel()
+    finally:
+        import matplotlib.pyplot as plt
+
+        for fig in figs.values():
+            plt.close(fig)
+
+
+def test_without_matplotlib_the_replay_skips_the_plots_with_a_warning(
+    flight, tmp_path, monkeypatch
+):
+    import sys
+
+    bag, calib = flight
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib -> ImportError
+    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
+    result = replay(bag, calib, tmp_path, write_bag=False, progress=False)
+    assert result.report["status"] == "ok"
+    assert result.report["plots"] == [] and not list(tmp_path.glob("*.png"))
+    assert result.report["evaluation"]["matches"] > 0
+    assert any("plots need matplotlib" in w for w in result.report["warnings"])

@@ -140,3 +140,24 @@ def test_the_configured_camera_subset_is_what_is_replayed(flight, tmp_path, caps
     unknown.write_text(f"/**:\n  ros__parameters:\n    cameras: [{names[0]}, nosuch]\n")
     assert main([*argv, "--config", str(unknown)]) == 2
     assert "cameras: 'nosuch' is not in the calibration" in capsys.readouterr().err
+
+
+def test_an_evaluation_without_a_match_prints_n_a_not_nan(flight, tmp_path, capsys):
+    import numpy as np
+    from test_pipeline import T0, uav_at
+
+    from uav_camera_array.csvio import TruthWriter
+
+    bag, calib = flight
+    truth = tmp_path / "far_truth.csv"
+    t = np.arange(0, 1.5, 0.05)
+    pos, vel = uav_at(t)
+    with TruthWriter(truth) as w:
+        for k in range(len(t)):
+            w.write(T0 + t[k], 1, pos[k] + [100.0, 0.0, 0.0], vel[k])  # beyond every gate
+    out = tmp_path / "out"
+    argv = ["replay", str(bag), "--calib", str(calib), "-o", str(out), "--truth", str(truth)]
+    assert main([*argv, "--no-bag", "--no-plots"]) == 0
+    text = capsys.readouterr().out
+    assert "matched 0 of 30" in text
+    assert "RMSE x n/a, y n/a, z n/a, 3D n/a; MOTP n/a" in text and "nan" not in text

@@ -69,13 +69,16 @@ class EvaluationResult:
 
     def summary(self) -> str:
         """Human-readable multi-line report (what ``evaluate`` prints)."""
-        r = self.rmse
+        # Without a single match (or truth) the scores are undefined (NaN in
+        # to_dict, null in JSON); "n/a" says so where "nan m" looked like a bug.
+        r = [_metres(v) for v in self.rmse]
         return "\n".join(
             [
                 f"matched {self.matches} of {self.truth_objects} truth samples over {self.steps} steps "
                 f"(gate {self.max_distance:g} m)",
-                f"RMSE x {r[0]:.4f} m, y {r[1]:.4f} m, z {r[2]:.4f} m, 3D {self.rmse_3d:.4f} m; MOTP {self.motp:.4f} m",
-                f"MOTA {self.mota:.4f} (misses {self.misses}, false positives {self.false_positives}, "
+                f"RMSE x {r[0]}, y {r[1]}, z {r[2]}, 3D {_metres(self.rmse_3d)}; "
+                f"MOTP {_metres(self.motp)}",
+                f"MOTA {_number(self.mota)} (misses {self.misses}, false positives {self.false_positives}, "
                 f"identity switches {self.id_switches})",
                 f"identity switches while > {self.separation:g} m from other UAVs: {self.id_switches_separated}",
                 f"tracks {self.tracks}, false tracks {self.false_tracks}",
@@ -102,6 +105,14 @@ class EvaluationResult:
             "steps": int(self.steps),
             "max_distance": float(self.max_distance),
         }
+
+
+def _number(value: float) -> str:
+    return f"{value:.4f}" if math.isfinite(value) else "n/a"
+
+
+def _metres(value: float) -> str:
+    return f"{value:.4f} m" if math.isfinite(value) else "n/a"
 
 
 def track_rows(tracks: Iterable[TrackSet] | np.ndarray) -> np.ndarray:
@@ -283,16 +294,106 @@ def triangulation_crlb(cameras: Sequence[Any], points: np.ndarray, sigma_px: flo
     return out
 
 
+PLOT_NAMES = ("top_view.png", "altitude.png", "error.png")
+
+
+def _pyplot():
+    """matplotlib.pyplot on the headless Agg backend; EvaluationError if it is not installed.
+
+    Plots are an extra: a ROS install without python3-matplotlib still
+    evaluates, and the caller decides whether a missing plot is an error.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise EvaluationError(
+            f"plots need matplotlib, which cannot be imported ({exc}); "
+            "install it (pip install matplotlib, or apt install python3-matplotlib)"
+        ) from exc
+    return plt
+
+
+def figures(result: EvaluationResult) -> dict[str, Any]:
+    """The evaluation plots as open matplotlib figures, by file name (:data:`PLOT_NAMES`).
+
+    Time runs in seconds from the first stamp of truth or tracks (absolute ROS
+    stamps near 1.7e9 s only showed as an axis offset). The truth is drawn last,
+    as a thin black line over the track markers, so it stays visible where a
+    track follows it. The caller closes the figures (:func:`plot` does).
+
+    Raises EvaluationError when matplotlib cannot be imported.
+    """
+    plt = _pyplot()
+    truth, rows = result.truth, result.track_rows
+    tids = np.unique(truth["track_id"])
+    hids = np.unique(rows["track_id"]) if rows.size else np.zeros(0, np.int64)
+    t0 = float(truth["stamp"].min())
+    if rows.size:
+        t0 = min(t0, float(rows["stamp"].min()))
+    time_label = f"time since the first stamp (s; t = 0 at {t0:.3f} s)"
+    # Tracks underneath (zorder 2), truth on top (zorder 3), thin enough to see both.
+    truth_style = dict(color="k", lw=0.8, zorder=3)
+    out: dict[str, Any] = {}
+
+    fig, ax = plt.subplots(figsize=(7, 7))
+    for hid in hids:
+        m = rows["track_id"] == hid
+        ax.plot(
+            rows["x"][m],
+            rows["y"][m],
+            ".",
+            ms=2,
+            zorder=2,
+            label=f"track {hid}" if len(hids) <= 12 else None,
+        )
+    for k, tid in enumerate(tids):
+        m = truth["track_id"] == tid
+        ax.plot(truth["x"][m], truth["y"][m], "-", label="truth" if k == 0 else None, **truth_style)
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title("top view: truth (black) and tracks")
+    ax.set_aspect("equal", adjustable="datalim")
+    if len(hids) <= 12:
+        ax.legend(fontsize=7, markerscale=4)
+    out[PLOT_NAMES[0]] = fig
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for hid in hids:
+        m = rows["track_id"] == hid
+        ax.plot(rows["stamp"][m] - t0, rows["z"][m], ".", ms=2, zorder=2)
+    for tid in tids:
+        m = truth["track_id"] == tid
+        ax.plot(truth["stamp"][m] - t0, truth["z"][m], "-", **truth_style)
+    ax.set_xlabel(time_label)
+    ax.set_ylabel("altitude z (m)")
+    ax.set_title("altitude over time: truth (black) and tracks")
+    out[PLOT_NAMES[1]] = fig
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    t = result.match_stamp - t0
+    for k, axis in enumerate("xyz"):
+        ax.plot(t, result.errors[:, k], ".", ms=1.5, label=f"{axis} error")
+    if result.errors.size:
+        ax.plot(t, np.linalg.norm(result.errors, axis=1), ".", ms=1.5, color="k", label="3D")
+    ax.set_xlabel(time_label)
+    ax.set_ylabel("track - truth (m)")
+    rmse = f"{result.rmse_3d:.3f} m" if math.isfinite(result.rmse_3d) else "n/a, no match"
+    ax.set_title(f"error over time (RMSE 3D {rmse})")
+    ax.legend(fontsize=7, markerscale=4)
+    out[PLOT_NAMES[2]] = fig
+    return out
+
+
 def plot(result: EvaluationResult, out_dir: str | Path, prefix: str = "") -> list[Path]:
     """Write ``top_view.png``, ``altitude.png`` and ``error.png`` into ``out_dir``; returns the paths.
 
-    Raises EvaluationError when the folder cannot be created or written.
+    Raises EvaluationError when matplotlib cannot be imported or the folder
+    cannot be created or written.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -300,65 +401,17 @@ def plot(result: EvaluationResult, out_dir: str | Path, prefix: str = "") -> lis
         raise EvaluationError(
             f"{out}: cannot create the plot folder: {exc.strerror or exc}"
         ) from exc
-    truth, rows = result.truth, result.track_rows
+    figs = figures(result)
     paths = []
-    tids = np.unique(truth["track_id"])
-    hids = np.unique(rows["track_id"]) if rows.size else np.zeros(0, np.int64)
-
-    def save(fig, name: str) -> None:
-        path = out / f"{prefix}{name}"
-        try:
-            fig.savefig(path, dpi=110)
-        except OSError as exc:
-            raise EvaluationError(f"{path}: cannot write: {exc.strerror or exc}") from exc
-        finally:
+    try:
+        for name, fig in figs.items():
+            path = out / f"{prefix}{name}"
+            try:
+                fig.savefig(path, dpi=110)
+            except OSError as exc:
+                raise EvaluationError(f"{path}: cannot write: {exc.strerror or exc}") from exc
+            paths.append(path)
+    finally:
+        for fig in figs.values():
             plt.close(fig)
-        paths.append(path)
-
-    fig, ax = plt.subplots(figsize=(7, 7))
-    for tid in tids:
-        m = truth["track_id"] == tid
-        ax.plot(truth["x"][m], truth["y"][m], "k-", lw=1.0, alpha=0.6)
-    for hid in hids:
-        m = rows["track_id"] == hid
-        ax.plot(
-            rows["x"][m], rows["y"][m], ".", ms=2, label=f"track {hid}" if len(hids) <= 12 else None
-        )
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
-    ax.set_title("top view: truth (black) and tracks")
-    ax.set_aspect("equal", adjustable="datalim")
-    if 0 < len(hids) <= 12:
-        ax.legend(fontsize=7, markerscale=4)
-    save(fig, "top_view.png")
-
-    fig, ax = plt.subplots(figsize=(9, 4))
-    for tid in tids:
-        m = truth["track_id"] == tid
-        ax.plot(truth["stamp"][m], truth["z"][m], "k-", lw=1.0, alpha=0.6)
-    for hid in hids:
-        m = rows["track_id"] == hid
-        ax.plot(rows["stamp"][m], rows["z"][m], ".", ms=2)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("altitude z (m)")
-    ax.set_title("altitude over time: truth (black) and tracks")
-    save(fig, "altitude.png")
-
-    fig, ax = plt.subplots(figsize=(9, 4))
-    for k, axis in enumerate("xyz"):
-        ax.plot(result.match_stamp, result.errors[:, k], ".", ms=1.5, label=f"{axis} error")
-    if result.errors.size:
-        ax.plot(
-            result.match_stamp,
-            np.linalg.norm(result.errors, axis=1),
-            ".",
-            ms=1.5,
-            color="k",
-            label="3D",
-        )
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("track - truth (m)")
-    ax.set_title(f"error over time (RMSE 3D {result.rmse_3d:.3f} m)")
-    ax.legend(fontsize=7, markerscale=4)
-    save(fig, "error.png")
     return paths

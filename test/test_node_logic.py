@@ -84,16 +84,25 @@ def detection_msgs(rig: Rig, duration: float, seed: int = 0):
     return out
 
 
-def run_station(rig: Rig, duration: float, tracker_params=None):
-    """Associator and tracker over the detections, tracks fed back as the graph does."""
+def run_station(rig: Rig, duration: float, tracker_params=None, cameras=None, observed=None):
+    """Associator and tracker over the detections, tracks fed back as the graph does.
+
+    ``cameras``: the associator's configured camera list (default: the rig's);
+    ``observed``: a list that collects every ``/uav/observations`` message.
+    """
     clock = Clock()
-    assoc = AssociatorLogic(rig, rig.names, None, AssociatorNodeParams(), TYPES, clock)
+    names = select_cameras(rig, list(cameras or []), "associator")
+    assoc = AssociatorLogic(rig, names, None, AssociatorNodeParams(), TYPES, clock)
     tracker = TrackerLogic(rig, tracker_params, TrackerNodeParams(), TYPES, clock)
     published: list[tuple[str, object]] = []
     for stamp, cam, msg in detection_msgs(rig, duration):
+        if cam not in names:
+            continue
         clock.t = stamp + 0.005
         for topic, obs in assoc.on_detections(cam, through_dds(msg)):
             assert topic == "/uav/observations"
+            if observed is not None:
+                observed.append(through_dds(obs))
             for out_topic, out in tracker.on_observations(through_dds(obs)):
                 out = through_dds(out)
                 published.append((out_topic, out))
@@ -124,6 +133,30 @@ def test_tracker_publishes_the_target_pose_close_to_the_truth(station):
     p = last.pose.position
     # Triangulation error ~ noise * range / focal = 0.3 px * 40 m / 300 px = 0.04 m per
     # view; the filtered track is better still. 0.25 m is > 5 sigma.
+    assert np.linalg.norm(np.array([p.x, p.y, p.z]) - truth(t)[0]) < 0.25
+
+
+@pytest.mark.parametrize("order", [(2, 0, 1), (2, 1)], ids=["reordered", "partial"])
+def test_observation_camera_index_is_the_extrinsics_order_whatever_the_list(rig, order):
+    # The associator runs a reordered or partial camera list; the tracker (maybe on
+    # another computer) loads the whole rig. Index k must mean rig.cameras[k].
+    observed: list = []
+    cameras = [rig.names[i] for i in order]
+    _, _, published = run_station(rig, 2.0, cameras=cameras, observed=observed)
+    seen = set()
+    for msg in observed:
+        obs = M.observations_from_msg(msg)
+        t = obs.stamp - T0
+        for k, uv in zip(obs.camera.tolist(), obs.uv):
+            cam = rig.cameras[int(k)]
+            # cam2's clock runs 10 ms late (detection_msgs); its pixels are of then.
+            at = t + (0.01 if cam.name == rig.names[2] else 0.0)
+            assert np.linalg.norm(cam.project(truth(at)[0][None])[0] - uv) < 6 * NOISE_PX
+            seen.add(int(k))
+    assert seen == set(order)
+    last = of(published, "/uav/pose")[-1]
+    p = last.pose.position
+    t = M.stamp_from_msg(last.header) - T0
     assert np.linalg.norm(np.array([p.x, p.y, p.z]) - truth(t)[0]) < 0.25
 
 

@@ -886,7 +886,7 @@ class Associator:
 class _Views:
     """One frame set's detections as zero-padded arrays over the n cameras that saw something."""
 
-    cams: np.ndarray  # (n,) index in the configured camera list
+    cams: np.ndarray  # (n,) index in the rig (calib/extrinsics.yaml order)
     count: np.ndarray  # (n,) detections per camera
     rays: np.ndarray  # (n, N, 3) unit world rays, zero past count
     uv: np.ndarray  # (n, N, 2) raw pixels, NaN past count

@@ -101,8 +101,10 @@ class DetectionFrame:
 class Observations:
     """Multi-view groups of one frame set (the ``/uav/observations`` layout).
 
-    Row ``i`` says: detection ``uv[i]`` in camera ``camera[i]`` (index into the
-    configured camera list) belongs to UAV candidate ``group[i]``. All rows refer to
+    Row ``i`` says: detection ``uv[i]`` in camera ``camera[i]`` belongs to UAV
+    candidate ``group[i]``. ``camera`` indexes the camera list configured in
+    ``calib/extrinsics.yaml``, in its order, whatever subset of it a node runs (so
+    an associator and a tracker on different computers agree). All rows refer to
     the frame set's common ``stamp`` (s).
     """
 

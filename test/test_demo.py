@@ -56,3 +56,12 @@ def test_missing_sample_is_a_one_line_error(tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "share_dirs", lambda: [tmp_path / "share" / "uav_camera_array"])
     with pytest.raises(demo.DemoError, match=r"bags/sample/ is not installed"):
         demo.sample_bag()
+
+
+@pytest.mark.parametrize("workers", ["0", "-2"])
+def test_a_worker_count_below_one_is_refused_as_replay_refuses_it(workers, tmp_path, capsys):
+    code = main(["demo", "-o", str(tmp_path / "demo"), "--workers", workers])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert err == f"uav-camera-array: --workers: expected a positive number, got {workers}"
+    assert not (tmp_path / "demo").exists()

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..errors import UserError
 from ..pipeline import find_data, replay
-from .replay import print_summary
+from .replay import check_workers, print_summary
 
 SAMPLE = "sample"
 
@@ -61,7 +61,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="output folder (default: ./demo_out)",
     )
     parser.add_argument(
-        "--workers", type=int, default=None, metavar="N", help="parallel detection lanes"
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="parallel decode + detection lanes (default: CPU count)",
     )
     parser.add_argument("--no-plots", action="store_true", help="do not draw the evaluation plots")
     parser.set_defaults(func=run)
@@ -69,6 +73,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Replay the sample; returns 0, or 1 if the sample has no ground truth to score."""
+    check_workers(args.workers)
     bag, calib = sample_bag()
     print(f"demo: replaying the sample recording {bag}", file=sys.stdout)
     result = replay(bag, calib, args.out, workers=args.workers, plots=not args.no_plots)

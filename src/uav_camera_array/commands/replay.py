@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..pipeline import ReplayResult, replay
+from ..pipeline import ReplayError, ReplayResult, replay
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -68,12 +68,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def check_workers(workers: int | None) -> None:
+    """The ``--workers`` check of ``replay`` and ``demo``.
+
+    Raises:
+        ReplayError: ``workers`` is given and not positive (0 or -2 would
+            otherwise be clamped to one lane without a word).
+    """
+    if workers is not None and workers < 1:
+        raise ReplayError(f"--workers: expected a positive number, got {workers}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the replay; returns 0 (errors are raised as one-line UserErrors)."""
-    if args.workers is not None and args.workers < 1:
-        from ..pipeline import ReplayError
-
-        raise ReplayError(f"--workers: expected a positive number, got {args.workers}")
+    check_workers(args.workers)
     result = replay(
         args.bag,
         args.calib,

@@ -482,6 +482,33 @@ def test_an_old_all_float32_observations_cloud_still_reads():
     np.testing.assert_array_equal(back.uv, [[1.5, 4.0], [2.5, 5.0], [3.5, 6.0]])
 
 
+def test_truth_bags_recorded_with_float32_and_with_uint32_ids_both_load(tmp_path):
+    # evaluate's truth loader on real rosbag2 files: an old all-float32 cloud (ids
+    # exact in float32) and a new one whose id float32 could not hold.
+    from uav_camera_array.bagio import BagWriter
+    from uav_camera_array.commands.evaluate import load_truth
+
+    old = old_float32_cloud(
+        7.0, {"x": [1.0, 2.0], "y": [0.0] * 2, "z": [0.0] * 2, "id": [4.0, 2.0**24]}
+    )
+    new = M.tracks_to_msg(TrackSet(7.0, (track(4, stamp=7.0), track(2**24 + 1, stamp=7.0))), T)
+    for name, msg, ids in (("old", old, [4, 2**24]), ("new", new, [4, 2**24 + 1])):
+        with BagWriter(tmp_path / name) as bag:
+            bag.add_topic("/ground_truth/tracks", "sensor_msgs/msg/PointCloud2")
+            bag.write("/ground_truth/tracks", msg, 7.0)
+        assert load_truth(tmp_path / name)["track_id"].tolist() == ids, name
+
+
+def test_track_ids_from_a_tracks_cloud_reach_the_tracks_csv_exactly(tmp_path):
+    # replay writes tracks.csv from what tracks_from_msg gives back of /uav/tracks.
+    from uav_camera_array.csvio import TrackWriter, read_tracks
+
+    back = M.tracks_from_msg(cdr(M.tracks_to_msg(TrackSet(1.0, tuple(map(track, BIG_IDS))), T)))
+    with TrackWriter(tmp_path / "tracks.csv") as w:
+        w.write(back)
+    assert [t.track_id for ts in read_tracks(tmp_path / "tracks.csv") for t in ts.tracks] == BIG_IDS
+
+
 # --------------------------------------------------------------------------- poses
 
 

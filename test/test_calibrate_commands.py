@@ -246,3 +246,95 @@ def test_extrinsics_finds_lamps_in_the_first_image_of_each_stream_of_a_bag(tmp_p
     assert rc == 0
     _, poses = load_extrinsics(calib / "extrinsics.yaml")
     assert np.linalg.norm(poses["left"].position - cam.center) < 0.5
+
+
+# ----------------------------------------------------------------- progress (CONTRACTS)
+
+
+def run_command(argv: list[str], progress: bool | None) -> tuple[int, str, str]:
+    """One command's run() with stdout and stderr captured; ``progress`` as the run takes it."""
+    import io
+
+    from uav_camera_array.cli import build_parser
+
+    args = build_parser().parse_args(argv)
+    out, err = io.StringIO(), io.StringIO()
+    rc = args.func(args, out=out, err=err, progress=progress)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def final_lines(err: str) -> list[str]:
+    """The progress lines as a terminal leaves them (each redraw overwrites the line)."""
+    return [line.split("\r")[-1].replace("\x1b[K", "") for line in err.rstrip("\n").split("\n")]
+
+
+def test_intrinsics_shows_frames_read_and_searched_on_stderr_and_the_same_results(tmp_path):
+    from test_calibration_intrinsics import PINHOLE, rendered
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for name, img in rendered(PINHOLE, 6, seed=3):
+        cv2.imwrite(str(folder / name), img)
+    calib = tmp_path / "calib"
+    argv = ["calibrate", "intrinsics", str(folder), "--camera", "cam", "-o", str(calib),
+            "--square", "0.03"]  # fmt: skip
+    rc, quiet_out, quiet_err = run_command(argv, progress=None)  # stderr is no terminal
+    assert rc == 0 and quiet_err == ""
+    written = (calib / "cam.yaml").read_bytes()
+    rc, out, err = run_command(argv, progress=True)
+    assert rc == 0 and out == quiet_out and (calib / "cam.yaml").read_bytes() == written
+    lines = final_lines(err)
+    assert lines[0].startswith("intrinsics read [" + "#" * 24 + "] 6/6 frames")
+    assert lines[1].startswith("intrinsics board search [" + "#" * 24 + "] 6/6 frames")
+    assert len(lines) == 2
+
+
+def test_selfcal_shows_each_stage_on_stderr_and_the_same_results(tmp_path):
+    import re
+
+    cams, calib = write_flight(tmp_path)
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    argv = ["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+            "--baseline", "cam0", "cam1", str(d), "-o", str(tmp_path / "out")]  # fmt: skip
+    rc, quiet_out, quiet_err = run_command(argv, progress=None)
+    assert rc == 0 and quiet_err == ""
+    written = (tmp_path / "out" / "extrinsics.yaml").read_bytes()
+    rc, out, err = run_command(argv, progress=True)
+
+    def untimed(text: str) -> str:
+        return re.sub(r" in \d+\.\d+ s$", "", text, flags=re.M)
+
+    assert rc == 0 and untimed(out) == untimed(quiet_out)
+    assert (tmp_path / "out" / "extrinsics.yaml").read_bytes() == written
+    full = "[" + "#" * 24 + "]"
+    # four cameras: two in the initial pair, two registered against its trajectory
+    expected = [
+        "selfcal read ",
+        f"selfcal tracks {full} 4/4 cameras",
+        "selfcal initial pair 1 pairs",
+        f"selfcal pair adjustment {full} 2/2 rounds",
+        f"selfcal registration {full} 2/2 cameras",
+        f"selfcal bundle adjustment {full} 3/3 rounds",
+    ]
+    lines = final_lines(err)
+    assert len(lines) == len(expected)
+    assert all(line.startswith(e) for line, e in zip(lines, expected))
+
+
+def test_selfcal_draws_progress_on_a_terminal_by_default(tmp_path, monkeypatch):
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    cams, calib = write_flight(tmp_path, duration=6.0)
+    term = Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    # "nosuch" has no detections: refused after reading, the reading stage left drawn
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "nosuch", "10"])  # fmt: skip
+    assert rc == 2
+    lines = final_lines(term.getvalue())
+    assert lines[0].startswith("selfcal read ") and "frames" in lines[0]
+    assert "--baseline: camera nosuch has no detections" in lines[-1]

@@ -9,7 +9,13 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from typing import TextIO
+
+# ``callback(stage, done, total, unit)``: ``done`` of ``total`` (None: not known) ``unit``
+# of the named stage are finished. Library functions that take a long time accept one
+# so that they stay free of printing; commands pass a :class:`StageProgress`.
+StageCallback = Callable[[str, int, int | None, str], None]
 
 
 class Progress:
@@ -84,3 +90,42 @@ class Progress:
         if self.live:
             self.stream.write("\r" + self.line() + "\x1b[K\n")
             self.stream.flush()
+
+
+class StageProgress:
+    """A :data:`StageCallback` drawing one :class:`Progress` line per stage.
+
+    ``with StageProgress("selfcal") as cb: self_calibrate(..., progress=cb)``. The
+    first report of a stage opens its line (``"<label> <stage>"``), a report of
+    another stage closes it, leaving its final line; ``stream`` and ``force`` are
+    as for :class:`Progress` (quiet unless the stream is a terminal or forced).
+    """
+
+    def __init__(self, label: str, stream: TextIO | None = None, force: bool = False) -> None:
+        self.label = label
+        self.stream = stream
+        self.force = force
+        self.stage: str | None = None
+        self.bar: Progress | None = None
+
+    def __enter__(self) -> StageProgress:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __call__(self, stage: str, done: int, total: int | None = None, unit: str = "it") -> None:
+        if self.bar is None or stage != self.stage:
+            self.close()
+            self.stage = stage
+            self.bar = Progress(
+                f"{self.label} {stage}", total, unit, stream=self.stream, force=self.force
+            )
+        self.bar.total = total
+        self.bar.update(done - self.bar.done)
+
+    def close(self) -> None:
+        """Leave the current stage's final line (if one is drawn)."""
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None

@@ -30,6 +30,7 @@ import numpy as np
 from ..camera import MODELS, Camera, Intrinsics, Pose
 from ..config import param
 from ..errors import UserError
+from ..progress import StageCallback
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm")
 # Fewer views than this cannot separate focal length, principal point and distortion.
@@ -230,11 +231,14 @@ def collect_views(
     frames: Iterator[tuple[str, np.ndarray]] | Sequence[tuple[str, np.ndarray]],
     board: BoardSpec,
     params: IntrinsicsParams,
+    progress: StageCallback | None = None,
 ) -> tuple[list[View], tuple[int, int], dict[str, str]]:
     """Detect the board in every frame, rejecting blurred frames and repeated views.
 
     Returns the accepted views, the image size ``(width, height)`` and the rejected
-    frames with their reason.
+    frames with their reason. ``progress`` is told the frames searched for the board
+    (stage ``board search``), the long step: a frame without a board costs the
+    detector its exhaustive search.
 
     Raises:
         IntrinsicsError: frames of different sizes, or no frames.
@@ -248,7 +252,9 @@ def collect_views(
     diag = math.hypot(w, h)
     views: list[View] = []
     rejected: dict[str, str] = {}
-    for (name, img), s in zip(frames, sharp):
+    report = progress if progress is not None else _quiet
+    for i, ((name, img), s) in enumerate(zip(frames, sharp)):
+        report("board search", i, len(frames), "frames")
         if img.shape[:2] != (h, w):
             raise IntrinsicsError(
                 f"{name}: image is {img.shape[1]}x{img.shape[0]}, the first was {w}x{h}"
@@ -266,12 +272,17 @@ def collect_views(
             rejected[name] = f"same view as {dup}"
             continue
         views.append(View(name, uv, obj))
+    report("board search", len(frames), len(frames), "frames")
     if len(views) > params.max_views:
         keep = np.linspace(0, len(views) - 1, params.max_views).round().astype(int)
         for i in sorted(set(range(len(views))) - set(keep.tolist())):
             rejected[views[i].name] = f"more than max_views ({params.max_views}) views"
         views = [views[i] for i in keep]
     return views, (w, h), rejected
+
+
+def _quiet(stage: str, done: int, total: int | None, unit: str) -> None:
+    """The progress callback of a caller that asked for none."""
 
 
 def _duplicate_of(uv: np.ndarray, obj: np.ndarray, views: list[View], tol: float) -> str | None:

@@ -62,6 +62,7 @@ from ..camera import Camera, Intrinsics, Pose
 from ..config import param
 from ..errors import UserError
 from ..geometry import rotvec_to_matrix, unit
+from ..progress import StageCallback
 from ..types import DetectionFrame
 
 log = logging.getLogger(__name__)
@@ -1425,14 +1426,18 @@ def _adjust_rounds(
     out_excl: dict[str, str],
     n_rounds: int,
     drop: bool,
+    report: StageCallback,
+    stage: str,
 ) -> tuple[_BAState, list[CameraTracks], list[dict], np.ndarray, np.ndarray]:
     """Rounds of (assign sightings to the trajectory, adjust, exclude cameras that do not
-    fit); the gate tightens from the coarse search threshold to the outlier threshold."""
+    fit); the gate tightens from the coarse search threshold to the outlier threshold.
+    ``report`` is told the rounds done under ``stage``."""
     rounds: list[dict] = []
     gate = max(3.0 * params.coarse_px, 4.0 * params.outlier_px)
     inlier_err = np.zeros(0)
     cam_idx = np.zeros(0, np.int64)
-    for _ in range(n_rounds):
+    for k in range(n_rounds):
+        report(stage, k, n_rounds, "rounds")
         cam_idx, t_obs, uv_obs, k0, _ = _assign(st, ba_tracks, gate, params.max_gap)
         # the adjustment's scale gauge: keep the distance of the first two cameras (the
         # final similarity to the baseline or survey sets the metric scale)
@@ -1467,7 +1472,12 @@ def _adjust_rounds(
                 )
             continue
         gate = max(2.0 * params.outlier_px, 3.0 * params.loss_px)
+    report(stage, n_rounds, n_rounds, "rounds")
     return st, ba_tracks, rounds, cam_idx, inlier_err
+
+
+def _quiet(stage: str, done: int, total: int | None, unit: str) -> None:
+    """The progress callback of a caller that asked for none."""
 
 
 def self_calibrate(
@@ -1476,17 +1486,22 @@ def self_calibrate(
     scale: BaselineScale | SurveyScale,
     params: SelfCalParams | None = None,
     excluded: Mapping[str, str] | None = None,
+    progress: StageCallback | None = None,
 ) -> SelfCalResult:
     """Calibrate the array from a flight; see the module docstring.
 
     ``excluded``: cameras already known to be unusable (e.g. missing intrinsics),
     carried into the result. Cameras without intrinsics are excluded here too.
+    ``progress`` is told, stage by stage, the cameras tracked (``tracks``), the
+    pairs tried (``initial pair``), the adjustment rounds (``pair adjustment``,
+    ``bundle adjustment``) and the cameras registered (``registration``).
 
     Raises:
         SelfCalError: no usable initial pair, a scale that names unplaced cameras,
             or fewer than 3 surveyed cameras placed.
     """
     params = params or SelfCalParams()
+    report = progress if progress is not None else _quiet
     rng = np.random.default_rng(params.seed)
     stage: dict[str, float] = {}
     tic = time.perf_counter()
@@ -1510,7 +1525,11 @@ def self_calibrate(
         if name not in intrinsics and name not in out_excl:
             out_excl[name] = f"{name}: no intrinsics"
     names = [n for n in per if n in intrinsics and n not in out_excl]
-    tracks = {n: link_tracks(n, intrinsics[n], per[n], t0, params) for n in names}
+    tracks: dict[str, CameraTracks] = {}
+    for n in names:
+        report("tracks", len(tracks), len(names), "cameras")
+        tracks[n] = link_tracks(n, intrinsics[n], per[n], t0, params)
+    report("tracks", len(tracks), len(names), "cameras")
     for n in list(names):
         if len(tracks[n]) < params.min_common:
             out_excl[n] = f"{n}: only {len(tracks[n])} tracked sightings, need {params.min_common}"
@@ -1528,7 +1547,8 @@ def self_calibrate(
     pair: _Pair | None = None
     partner = None
     pair_errors: dict[str, str] = {}
-    for cand in names[1:]:
+    for tried, cand in enumerate(names[1:]):
+        report("initial pair", tried, None, "pairs")
         try:
             pair = initial_pair(tracks[ref], tracks[cand], params, rng)
             partner = cand
@@ -1541,6 +1561,7 @@ def self_calibrate(
         raise SelfCalError(
             f"no camera pairs with the reference {ref}: " + "; ".join(pair_errors.values())
         )
+    report("initial pair", len(pair_errors) + 1, None, "pairs")
     stage["initial_pair_s"] = time.perf_counter() - tic
     ct_ref = tracks[ref]
     poses: dict[str, Pose] = {
@@ -1568,16 +1589,17 @@ def self_calibrate(
     tic = time.perf_counter()
     pair_params = dataclasses.replace(params, refine_intrinsics=False)
     st, _, pair_rounds, _, _ = _adjust_rounds(
-        st, [tracks[ref], tracks[partner]], pair_params, ref, {}, 2, drop=False
-    )
+        st, [tracks[ref], tracks[partner]], pair_params, ref, {}, 2, False, report,
+        "pair adjustment",
+    )  # fmt: skip
     stage["pair_adjustment_s"] = time.perf_counter() - tic
     nodes = st.nodes
     poses = {c.name: c.pose for c in st.cams}
     clock = {n: (float(st.offset[i]), float(st.rate[i])) for i, n in enumerate(st.names)}
     tic = time.perf_counter()
-    for n in names[1:]:
-        if n in poses:
-            continue
+    others = [n for n in names[1:] if n not in poses]
+    for k, n in enumerate(others):
+        report("registration", k, len(others), "cameras")
         try:
             pose, off, rate, _ = register_camera(tracks[n], nodes, params, rng)
         except SelfCalError as exc:
@@ -1585,6 +1607,7 @@ def self_calibrate(
             continue
         poses[n] = pose
         clock[n] = (off, rate)
+    report("registration", len(others), len(others), "cameras")
     stage["registration_s"] = time.perf_counter() - tic
     placed = [n for n in names if n in poses]
     if isinstance(scale, BaselineScale):
@@ -1612,8 +1635,9 @@ def self_calibrate(
     )
     tic = time.perf_counter()
     st, ba_tracks, rounds, cam_idx, inlier_err = _adjust_rounds(
-        st, [tracks[n] for n in placed], params, ref, out_excl, params.rounds, drop=True
-    )
+        st, [tracks[n] for n in placed], params, ref, out_excl, params.rounds, True, report,
+        "bundle adjustment",
+    )  # fmt: skip
     rounds = pair_rounds + rounds
     stage["bundle_adjustment_s"] = time.perf_counter() - tic
     # final re-fix of scale and frame (the adjustment's gauge drifts a little)

@@ -11,12 +11,18 @@ errors, worst images, rejected frames and why) and ``DIR/<camera>_coverage.png``
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TextIO
 
+import cv2
+import numpy as np
+
 from ..calibration.intrinsics import (
+    IMAGE_SUFFIXES,
     BoardSpec,
     IntrinsicsParams,
     calibrate,
@@ -28,6 +34,7 @@ from ..calibration.io import save_camera_info
 from ..calibration.report import plot_coverage, write_json
 from ..camera import MODELS
 from ..config import from_parameters, to_parameters
+from ..progress import StageCallback, StageProgress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,8 +66,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
+def run(
+    args: argparse.Namespace,
+    out: TextIO | None = None,
+    err: TextIO | None = None,
+    progress: bool | None = None,
+) -> int:
     """Calibrate and write the camera_info YAML, report and coverage plot; returns 0.
+
+    Progress (frames read, frames searched for the board) goes to ``err`` (stderr)
+    when it is a terminal; ``progress`` True/False forces it on/off.
 
     Raises:
         IntrinsicsError: unusable source, board or too few views (the CLI prints it, exits 2).
@@ -75,7 +90,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         {"stride": args.stride, "max_views": args.max_views},
         "calibrate intrinsics",
     )
-    views, size, rejected = collect_views(frames_from(args.source, params.stride), board, params)
+    err = err if err is not None else sys.stderr
+    with StageProgress("intrinsics", stream=err, force=bool(progress)) as bar:
+        report = bar if progress is not False else None
+        frames = frames_from(args.source, params.stride)
+        if report is not None:
+            frames = _reading(frames, expected_frames(args.source, params.stride), report)
+        views, size, rejected = collect_views(frames, board, params, report)
     result = calibrate(views, size, args.model, args.camera)
     result.rejected = rejected
     out_dir: Path = args.out
@@ -116,3 +137,28 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         out.write("  worst images: " + ", ".join(f"{n} {e:.3f} px" for n, e in worst) + "\n")
     out.write(f"wrote {info}, {report_path}, {plot_path}\n")
     return 0
+
+
+def expected_frames(source: Path, stride: int) -> int | None:
+    """How many frames :func:`frames_from` will yield, for the progress total: the
+    images of a folder, or a video's frame count (its container's, which may be
+    approximate) over ``stride``; None when it is not known (the read then raises)."""
+    if source.is_dir():
+        return sum(1 for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not source.is_file():
+        return None
+    cap = cv2.VideoCapture(str(source))
+    try:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+    finally:
+        cap.release()
+    return math.ceil(n / stride) if n > 0 else None
+
+
+def _reading(
+    frames: Iterator[tuple[str, np.ndarray]], total: int | None, report: StageCallback
+) -> Iterator[tuple[str, np.ndarray]]:
+    report("read", 0, total, "frames")
+    for i, frame in enumerate(frames, 1):
+        report("read", i, total, "frames")
+        yield frame

@@ -37,6 +37,7 @@ from ..calibration.selfcal import (
 )
 from ..config import from_parameters, load_parameters, to_parameters
 from ..csvio import read_detections
+from ..progress import StageProgress
 
 REPORT_FILE = "selfcal_report.json"
 PLOT_FILE = "selfcal.png"
@@ -194,9 +195,17 @@ def format_report(result: SelfCalResult) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None = None) -> int:
+def run(
+    args: argparse.Namespace,
+    out: TextIO | None = None,
+    err: TextIO | None = None,
+    progress: bool | None = None,
+) -> int:
     """Self-calibrate and write the calibration and the report; 0, or 1 if a camera
     could not be placed.
+
+    Progress (detection frames read, then each stage of the calibration) goes to
+    ``err`` (stderr) when it is a terminal; ``progress`` True/False forces it on/off.
 
     Raises:
         SelfCalError / CsvError / ConfigError / CalibrationError: unusable input or
@@ -207,12 +216,20 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     t0 = time.perf_counter()
     params = build_params(args)
     scale = parse_scale(args)
-    frames = list(read_detections(args.detections))
-    if not frames:
-        raise SelfCalError(f"{args.detections}: no detections")
-    names = list(dict.fromkeys(f.camera for f in frames))
-    intrinsics, missing = load_intrinsics(args.calib, names)
-    result = self_calibrate(frames, intrinsics, scale, params, excluded=missing)
+    with StageProgress("selfcal", stream=err, force=bool(progress)) as bar:
+        report = bar if progress is not False else None
+        frames = []
+        for frame in read_detections(args.detections):
+            frames.append(frame)
+            if report is not None:
+                report("read", len(frames), None, "frames")
+        if not frames:
+            raise SelfCalError(f"{args.detections}: no detections")
+        names = list(dict.fromkeys(f.camera for f in frames))
+        intrinsics, missing = load_intrinsics(args.calib, names)
+        result = self_calibrate(
+            frames, intrinsics, scale, params, excluded=missing, progress=report
+        )
     out_dir = args.out if args.out is not None else args.calib
     save_extrinsics(
         out_dir / EXTRINSICS_FILE, {n: c.pose for n, c in result.cameras.items()}, args.frame_id

@@ -160,6 +160,22 @@ def test_observation_camera_index_is_the_extrinsics_order_whatever_the_list(rig,
     assert np.linalg.norm(np.array([p.x, p.y, p.z]) - truth(t)[0]) < 0.25
 
 
+def test_outputs_and_tf_use_the_calibrations_world_frame_name():
+    # CONTRACTS.md's world frame is map; a calibration naming it otherwise gets every
+    # output in that frame, so tf stays one tree (the launch file's static transforms
+    # use the file's frame_id too).
+    base = make_rig()
+    world = Rig(list(base.cameras), frame_id="world")
+    _, tracker, published = run_station(world, 1.0)
+    frames = {
+        topic: {(h.header if hasattr(h, "header") else h.markers[0].header).frame_id}
+        for topic, h in published
+        if topic != "/uav/markers" or h.markers
+    }
+    assert frames and all(f == {"world"} for f in frames.values()), frames
+    assert {t.header.frame_id for t in tracker.static_transforms(T0)} == {"world"}
+
+
 def test_odometry_carries_the_velocity_and_covariances(station):
     _, _, published = station
     odom = of(published, "/uav/odom")[-1]

@@ -596,9 +596,12 @@ class TrackerLogic:
         return True
 
     def static_transforms(self, stamp: float | None = None) -> list[Any]:
-        """``map -> <camera>_optical`` for ``/tf_static``."""
+        """``map -> <camera>_optical`` for ``/tf_static`` (the calibration's world frame name)."""
         return m.static_transforms(
-            self.rig, max(self.clock(), 0.0) if stamp is None else stamp, self.types
+            self.rig,
+            max(self.clock(), 0.0) if stamp is None else stamp,
+            self.types,
+            frame_id=self.rig.frame_id,
         )
 
     def on_observations(self, msg: Any) -> list[Publish]:
@@ -628,26 +631,35 @@ class TrackerLogic:
                 self.health.drop("rejected")
                 self.last_error = str(exc)
                 return []
+            # The world frame the calibration names (CONTRACTS.md: map), so that the
+            # outputs hang on the same tf tree as the cameras whatever it is called.
+            world = self.rig.frame_id
             out: list[Publish] = [
                 (
                     TRACKS,
                     m.tracks_to_msg(
-                        tracks, self.types, include_tentative=self.params.include_tentative
+                        tracks,
+                        self.types,
+                        frame_id=world,
+                        include_tentative=self.params.include_tentative,
                     ),
                 ),
-                (MARKERS, m.markers_to_msg(tracks, self.types)),
+                (MARKERS, m.markers_to_msg(tracks, self.types, frame_id=world)),
             ]
             target = self.selector.select(tracks)
             self.target_id = None if target is None else target.track_id
             if target is not None:
                 self.poses += 1
                 out += [
-                    (POSE, m.pose_to_msg(target, self.types)),
-                    (POSE_COV, m.pose_cov_to_msg(target, self.types)),
+                    (POSE, m.pose_to_msg(target, self.types, frame_id=world)),
+                    (POSE_COV, m.pose_cov_to_msg(target, self.types, frame_id=world)),
                     (
                         ODOM,
                         m.odometry_to_msg(
-                            target, self.types, child_frame_id=self.params.child_frame_id
+                            target,
+                            self.types,
+                            frame_id=world,
+                            child_frame_id=self.params.child_frame_id,
                         ),
                     ),
                 ]

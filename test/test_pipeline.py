@@ -270,22 +270,70 @@ def test_an_undecodable_frame_is_reported_with_its_topic(tmp_path):
     assert f"{again}: /cam1/image_raw: sensor_msgs/Image: height x width 0x0" in warning
 
 
-def test_report_of_a_replay_without_a_usable_frame_is_strict_json(tmp_path):
-    # Every frame has the wrong size: no tracks, so the evaluation's RMSE is NaN,
-    # which report.json held as a bare NaN token (not JSON); now it is null.
+def rig_with_an_unstreamed_camera(root: Path) -> Path:
+    """``root``: the calibration of :func:`rig_of` plus a cam3 that no bag here streams."""
+    rig = rig_of()
+    cam3 = Camera("cam3", Intrinsics.create(WIDTH, HEIGHT, FOCAL, name="cam3"),
+                  Pose.look_at((0.0, -40.0, 1.0), (0.0, 0.0, 20.0)))  # fmt: skip
+    save_rig(root, Rig([*rig.cameras, cam3]))
+    return root
+
+
+def test_a_replay_without_a_usable_frame_fails_after_writing_a_strict_json_report(tmp_path):
+    # Every frame has the wrong size: the replay used to end "ok" with 0 frames and
+    # NaN accuracy. It is a failure now, raised once the outputs are closed and
+    # report.json (strict JSON: the NaN RMSE is null) records why.
     calibrated = rig_of()
     small = Rig([Camera(c.name, Intrinsics.create(32, 24, 26.0, name=c.name), c.pose)
                  for c in calibrated.cameras])  # fmt: skip
     bag, calib = write_flight(tmp_path, seconds=0.5, image_rig=small)
-    result = replay(bag, calib, tmp_path / "out", progress=False, plots=False)
-    assert result.report["counts"]["track_rows"] == 0
-    assert np.isnan(result.report["evaluation"]["rmse_3d"])
+    out = tmp_path / "out"
+    with pytest.raises(ReplayError, match=r"no usable frames") as info:
+        replay(bag, calib, out, progress=False)
+    assert "\n" not in str(info.value)
 
     def no_constants(name):
         raise ValueError(f"{name} in report.json")
 
-    report = json.loads((tmp_path / "out" / "report.json").read_text(), parse_constant=no_constants)
+    report = json.loads((out / "report.json").read_text(), parse_constant=no_constants)
+    assert report["status"] == "failed" and report["error"].startswith(f"{bag}: no usable frames")
+    assert report["drops"]["image_size_mismatch"] == {"cam0": 10, "cam1": 10, "cam2": 10}
     assert report["evaluation"]["rmse_3d"] is None and report["evaluation"]["matches"] == 0
+    assert "plots" not in report and not list(out.glob("*.png"))
+    # What was recorded is still there, closed and readable.
+    assert (out / "detections.csv").read_text() == "stamp,camera,u,v,area,intensity\n"
+    with BagReader(out / "bag") as written:
+        assert "/tf_static" in written.topics
+
+
+def test_no_usable_frame_error_names_each_camera_and_why(tmp_path):
+    calibrated = rig_of()
+    small = Rig([Camera(c.name, Intrinsics.create(32, 24, 26.0, name=c.name), c.pose)
+                 for c in calibrated.cameras])  # fmt: skip
+    bag, _ = write_flight(tmp_path, seconds=0.25, image_rig=small)
+    calib = rig_with_an_unstreamed_camera(tmp_path / "calib4")
+    with pytest.raises(ReplayError) as info:
+        replay(bag, calib, tmp_path / "out", write_bag=False, progress=False)
+    reason = "; ".join(f"cam{i}: 32x24 delivered, 320x240 calibrated" for i in range(3))
+    assert (
+        f"{bag}: no usable frames: every calibrated stream was skipped ({reason}; cam3: no stream)"
+        in str(info.value)
+    )
+
+
+def test_a_calibrated_camera_without_a_stream_is_a_warning_and_not_listed_as_streamed(
+    flight, tmp_path
+):
+    bag, _ = flight
+    calib = rig_with_an_unstreamed_camera(tmp_path / "calib4")
+    result = replay(bag, calib, tmp_path / "out", write_bag=False, plots=False, progress=False)
+    assert result.report["cameras"] == ["cam0", "cam1", "cam2", "cam3"]
+    assert result.report["streams"] == ["cam0", "cam1", "cam2"]
+    assert any(
+        "no images or detections for calibrated camera(s) cam3" in w
+        for w in result.report["warnings"]
+    )
+    assert result.report["counts"]["track_rows"] > 0
 
 
 def test_missing_bag_is_a_one_line_error(tmp_path, flight):

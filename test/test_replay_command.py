@@ -161,3 +161,39 @@ def test_an_evaluation_without_a_match_prints_n_a_not_nan(flight, tmp_path, caps
     text = capsys.readouterr().out
     assert "matched 0 of 30" in text
     assert "RMSE x n/a, y n/a, z n/a, 3D n/a; MOTP n/a" in text and "nan" not in text
+
+
+def test_a_calibration_that_fits_no_stream_exits_2_after_recording_why(tmp_path, capsys):
+    from test_pipeline import rig_of
+
+    from uav_camera_array.calibration.io import Rig, save_rig
+    from uav_camera_array.camera import Camera, Intrinsics
+
+    rig = rig_of()
+    bag, _ = write_flight(tmp_path, seconds=0.25)
+    big = Rig([Camera(c.name, Intrinsics.create(2048, 2048, 1700.0, name=c.name), c.pose)
+               for c in rig.cameras])  # fmt: skip
+    save_rig(tmp_path / "big_calib", big)
+    out = tmp_path / "out"
+    code = main(["replay", str(bag), "--calib", str(tmp_path / "big_calib"), "-o", str(out)])
+    captured = capsys.readouterr()
+    errors = [ln for ln in captured.err.splitlines() if ln.startswith("uav-camera-array: ")]
+    assert code == 2 and len(errors) == 1
+    assert (
+        "no usable frames" in errors[0]
+        and "cam0: 320x240 delivered, 2048x2048 calibrated" in errors[0]
+    )
+    assert "replayed" not in captured.out
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "failed" and "no usable frames" in report["error"]
+    assert (out / "bag" / "metadata.yaml").is_file()
+
+
+def test_the_summary_lists_the_cameras_that_had_a_stream(flight, tmp_path, capsys):
+    from test_pipeline import rig_with_an_unstreamed_camera
+
+    bag, _ = flight
+    calib = rig_with_an_unstreamed_camera(tmp_path / "calib4")
+    argv = ["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path / "out"), "--no-bag"]
+    assert main([*argv, "--no-plots"]) == 0
+    assert "s of cam0, cam1, cam2 in " in capsys.readouterr().out

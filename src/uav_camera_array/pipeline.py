@@ -196,6 +196,7 @@ class ReplayStats:
     poses: int = 0
     truth_rows: int = 0
     size_mismatch: collections.Counter = field(default_factory=collections.Counter)
+    delivered_size: dict[str, tuple[int, int]] = field(default_factory=dict)  # of size drops
     decode_failed: collections.Counter = field(default_factory=collections.Counter)
     unknown_topics: collections.Counter = field(default_factory=collections.Counter)
     superseded_detections: collections.Counter = field(default_factory=collections.Counter)
@@ -289,6 +290,7 @@ class FrameResult:
     problem: str | None = None
     message: str = ""
     frame: Any = None  # the DetectionFrame of ``detections``, when the lane made it
+    image_size: tuple[int, int] | None = None  # (width, height) of an explained size drop
 
 
 class _Lane:
@@ -345,6 +347,7 @@ class _Lane:
             frame = detections_from_msg(det, camera)
             return FrameResult(camera, stamp, det, t1 - t0, t2 - t1, frame=frame)
         reasons = list(collections.Counter(health.dropped) - before) or ["dropped"]
+        message, size = self._explain(camera, msg, reasons[0])
         return FrameResult(
             camera,
             stamp,
@@ -352,23 +355,27 @@ class _Lane:
             t1 - t0,
             t2 - t1,
             reasons[0],
-            self._explain(camera, msg, reasons[0]),
+            message,
+            image_size=size,
         )
 
-    def _explain(self, camera: str, msg: Any, reason: str) -> str:
+    def _explain(self, camera: str, msg: Any, reason: str) -> tuple[str, tuple[int, int] | None]:
         # The node only counts drops; the first of each kind per camera gets the
-        # reason in words (decoding once more is cheap next to a dropped stream).
+        # reason in words (decoding once more is cheap next to a dropped stream),
+        # and the delivered size, for the error when no frame at all was usable.
         if (camera, reason) in self._explained:
-            return ""
+            return "", None
         self._explained.add((camera, reason))
         from .messages import image_from_msg
 
+        size = None
         try:
             image = image_from_msg(msg)
-            self.rig.check_image_size(camera, image.shape[1], image.shape[0])
+            size = (int(image.shape[1]), int(image.shape[0]))
+            self.rig.check_image_size(camera, *size)
         except UserError as exc:
-            return str(exc)
-        return f"camera {camera}: frame dropped by the detector ({reason})"
+            return str(exc), size
+        return f"camera {camera}: frame dropped by the detector ({reason})", size
 
 
 _PROCESS_LANE: _Lane | None = None
@@ -828,12 +835,18 @@ def replay(
         write_bag=write_bag,
         progress=progress,
     )
+    # A run that could use no frame at all (every stream of the wrong size, say)
+    # produced nothing to track or score: a failure, not an "ok" with NaN accuracy.
+    unusable = run.error is None and not sum(run.stats.frames.values())
+    if unusable:
+        run.error = ReplayError(_no_usable_frames(bag, rig, run.cameras, plan, run.stats))
     report = {
         "status": "ok" if run.error is None else "failed",
         "error": None if run.error is None else _one_line(run.error),
         "bag": str(bag),
         "calib": str(calib),
         "cameras": list(cameras),
+        "streams": list(run.cameras_fed),
         "inputs": {
             "images": dict(plan.images),
             "detections": dict(plan.detections),
@@ -851,17 +864,51 @@ def replay(
     }
     result = ReplayResult(out_dir, report, files=dict(run.files))
     if run.error is None or isinstance(run.error, UserError):
+        # Without a frame there is no track to draw: the scores (all misses) are
+        # kept in the report, the plots would only show the truth.
+        plots = plots and not unusable
         _evaluate_into(result, run.truth_rows, run.track_rows, truth_csv, plots, run.stats)
     report["warnings"] = list(run.stats.warnings)
     _write_report(out_dir / "report.json", report)
     result.files["report"] = out_dir / "report.json"
     if run.error is not None:
+        if unusable:
+            raise ReplayError(f"{run.error}; see {out_dir / 'report.json'}")
         if isinstance(run.error, UserError):
             raise ReplayError(
                 f"{_one_line(run.error)} (partial outputs in {out_dir})"
             ) from run.error
         raise run.error
     return result
+
+
+def _no_usable_frames(
+    bag: Path, rig, cameras: Sequence[str], plan: TopicPlan, stats: ReplayStats
+) -> str:
+    """One line: why no frame of any camera in ``cameras`` was usable, camera by camera."""
+    topic_of = {cam: t for t, cam in plan.images.items()}
+    topic_of.update({cam: t for t, cam in plan.detections.items()})
+    parts = []
+    for cam in cameras:
+        topic = topic_of.get(cam)
+        if topic is None:
+            parts.append(f"{cam}: no stream")
+            continue
+        why = []
+        if stats.size_mismatch.get(cam, 0):
+            intr = rig[cam].intrinsics
+            got = stats.delivered_size.get(cam)
+            delivered = f"{got[0]}x{got[1]}" if got else "another size"
+            why.append(f"{delivered} delivered, {intr.width}x{intr.height} calibrated")
+        if stats.decode_failed.get(cam, 0):
+            why.append(f"{stats.decode_failed[cam]} frame(s) did not decode")
+        received = stats.messages.get(topic, 0)
+        if not received:
+            why.append(f"no messages on {topic}")
+        elif not why:
+            why.append(f"{received} message(s) on {topic} skipped")
+        parts.append(f"{cam}: {', '.join(why)}")
+    return f"{bag}: no usable frames: every calibrated stream was skipped ({'; '.join(parts)})"
 
 
 class _ReplayRun:
@@ -1050,6 +1097,8 @@ class _ReplayRun:
             return
         if result.problem is not None:
             counter = stats.size_mismatch if result.problem == "size" else stats.decode_failed
+            if result.problem == "size" and result.image_size is not None:
+                stats.delivered_size.setdefault(result.camera, result.image_size)
             if result.message:
                 # The decoder's reason names the message type, not where it came from.
                 topic = self._image_topic[result.camera]

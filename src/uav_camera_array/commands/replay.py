@@ -104,7 +104,9 @@ def print_summary(result: ReplayResult, stream) -> None:
     rt = r.get("realtime_factor")
     speed = f", {rt:.2f}x real time" if rt else ""
     print(
-        f"replayed {r['duration_s']:.2f} s of {', '.join(r['cameras'])} in {r['wall_s']:.2f} s{speed}: "
+        # The cameras that had a stream; calibrated ones without one are a warning.
+        f"replayed {r['duration_s']:.2f} s of {', '.join(r.get('streams', r['cameras']))} "
+        f"in {r['wall_s']:.2f} s{speed}: "
         f"{sum(counts['frames'].values())} frames, {counts['detections']} detections, "
         f"{counts['track_ids']} track(s)",
         file=stream,

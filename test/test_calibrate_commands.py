@@ -338,3 +338,59 @@ def test_selfcal_draws_progress_on_a_terminal_by_default(tmp_path, monkeypatch):
     lines = final_lines(term.getvalue())
     assert lines[0].startswith("selfcal read ") and "frames" in lines[0]
     assert "--baseline: camera nosuch has no detections" in lines[-1]
+
+
+# ------------------------------------------------------- config/ as the source (CONTRACTS)
+
+REPO_CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+@pytest.mark.parametrize("config", [REPO_CONFIG, REPO_CONFIG / "pipeline.yaml"])
+def test_selfcal_takes_the_shipped_config_whose_shared_section_it_does_not_use(config):
+    import argparse
+
+    from uav_camera_array.calibration.selfcal import SelfCalParams
+    from uav_camera_array.commands.calibrate_selfcal import build_params
+
+    # pipeline.yaml's /** (calib_dir, ...) is for the ROS nodes; nothing there is selfcal's
+    args = argparse.Namespace(config=[config], refine_intrinsics=False, max_offset=None)
+    assert build_params(args) == SelfCalParams()
+
+
+def test_selfcal_runs_with_the_shipped_config_folder_and_a_selfcal_section(tmp_path, capsys):
+    cams, calib = write_flight(tmp_path)
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    own = tmp_path / "selfcal.yaml"
+    own.write_text("selfcal:\n  ros__parameters:\n    rounds: 2\n")
+    out_dir = tmp_path / "out"
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "cam1", str(d), "-o", str(out_dir),
+               "--config", str(REPO_CONFIG), "--config", str(own)])  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    report = json.loads((out_dir / "selfcal_report.json").read_text())
+    assert report["parameters"]["rounds"] == 2
+    # the two-camera pair rounds, then the two rounds asked for over all cameras
+    assert len(report["stats"]["adjustment_rounds"]) == 2 + 2
+
+
+@pytest.mark.parametrize(
+    "section",
+    [
+        "selfcal:\n  ros__parameters:\n    nod_rate: 5.0\n",
+        # a /** name in the selfcal section is selfcal's own, so checked
+        "/**:\n  ros__parameters:\n    calib_dir: c\nselfcal:\n  ros__parameters:\n    calib_dir: c\n",
+    ],
+    ids=["typo", "shared-name-in-own-section"],
+)
+def test_selfcal_refuses_an_unknown_name_in_a_selfcal_section_naming_the_file(
+    tmp_path, capsys, section
+):
+    typo = tmp_path / "mine.yaml"
+    typo.write_text(section)
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(tmp_path),
+               "--baseline", "cam0", "cam1", "10", "--config", str(REPO_CONFIG),
+               "--config", str(typo)])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    name = "nod_rate" if "nod_rate" in section else "calib_dir"
+    assert len(err) == 1 and f"{typo}: selfcal: unknown parameter {name}" in err[0]

@@ -21,8 +21,9 @@ import argparse
 import dataclasses
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from ..calibration.extrinsics import read_control_points
 from ..calibration.io import EXTRINSICS_FILE, save_camera_info, save_extrinsics
@@ -35,7 +36,13 @@ from ..calibration.selfcal import (
     SurveyScale,
     self_calibrate,
 )
-from ..config import from_parameters, load_parameters, to_parameters
+from ..config import (
+    from_parameters,
+    load_parameter_files,
+    load_parameters,
+    to_parameters,
+    unflatten,
+)
 from ..csvio import read_detections
 from ..progress import StageProgress
 
@@ -94,10 +101,45 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--config", type=Path, action="append", default=[], metavar="FILE",
-        help=f"ROS 2 parameter file with a '{NODE}' section (repeatable)",
+        help=f"ROS 2 parameter file or folder (e.g. config/) with a '{NODE}' section; its "
+        "shared '/**' names that selfcal does not use are ignored (repeatable)",
     )  # fmt: skip
     parser.add_argument("--frame-id", default="map", help="world frame name written")
     parser.set_defaults(func=run)
+
+
+def config_parameters(paths: Sequence[Path]) -> dict[str, Any]:
+    """The ``selfcal`` parameters of these files (folders: their ``*.yaml``).
+
+    ``/**`` applies first, then the ``selfcal`` section. ``/**``
+    (``config/pipeline.yaml``) also carries what only the pipeline's nodes declare
+    (``calib_dir``, ``cameras``, ``use_sim_time``), so names that come from it and
+    that selfcal does not know are dropped, as the ROS nodes ignore undeclared
+    overrides. The ``selfcal`` section of each file is checked strictly, the error
+    naming that file.
+
+    Raises:
+        ConfigError: an unreadable file, or an unknown name or bad value in a
+            ``selfcal`` section.
+    """
+    files = load_parameter_files(paths)
+    known = {f.name for f in dataclasses.fields(SelfCalParams)}
+    own = unflatten(files.get(NODE, {}))
+    foreign = set(unflatten(files.get("**", {}))) - known - set(own)
+    for path in _yaml_files(paths):
+        section = load_parameter_files([path]).get(NODE)
+        if section:
+            from_parameters(SelfCalParams, section, f"{path}: {NODE}")
+    params = unflatten(load_parameters(paths, NODE))
+    return {k: v for k, v in params.items() if k not in foreign}
+
+
+def _yaml_files(paths: Sequence[Path]) -> list[Path]:
+    """The files :func:`~uav_camera_array.config.load_parameter_files` reads, in order."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        out.extend(sorted(p.glob("*.yaml")) if p.is_dir() else [p])
+    return out
 
 
 def build_params(args: argparse.Namespace) -> SelfCalParams:
@@ -106,8 +148,9 @@ def build_params(args: argparse.Namespace) -> SelfCalParams:
     Raises:
         ConfigError: a bad parameter file or value.
     """
-    raw = load_parameters(args.config, NODE) if args.config else {}
-    params = from_parameters(SelfCalParams, raw, f"{NODE} parameters")
+    raw = config_parameters(args.config) if args.config else {}
+    source = ", ".join(map(str, args.config)) if args.config else NODE
+    params = from_parameters(SelfCalParams, raw, source)
     if args.refine_intrinsics:
         params = dataclasses.replace(params, refine_intrinsics=True)
     if args.max_offset is not None:

@@ -65,3 +65,35 @@ def test_a_worker_count_below_one_is_refused_as_replay_refuses_it(workers, tmp_p
     assert code == 2
     assert err == f"uav-camera-array: --workers: expected a positive number, got {workers}"
     assert not (tmp_path / "demo").exists()
+
+
+@pytest.fixture()
+def small_sample(tmp_path, monkeypatch):
+    """A 0.5 s flight standing in for the 20 s sample (the demo's folder handling)."""
+    from test_pipeline import write_flight
+
+    bag, calib = write_flight(tmp_path / "sample", seconds=0.5)
+    monkeypatch.setattr(demo, "sample_bag", lambda: (bag, calib))
+    return bag
+
+
+def test_demo_runs_again_into_its_default_output_without_force(small_sample, tmp_path,
+                                                              monkeypatch, capsys):  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "demo_out").mkdir()
+    (tmp_path / "demo_out" / "notes.txt").write_text("mine")
+    assert main(["demo", "--no-plots"]) == 2  # not an earlier demo: refused
+    assert "--force" in capsys.readouterr().err
+    assert main(["demo", "--no-plots", "--force"]) == 0
+    assert main(["demo"]) == 0  # an earlier demo's output now
+    assert (tmp_path / "demo_out" / "top_view.png").is_file()
+    assert main(["demo", "--no-plots"]) == 0
+    assert not (tmp_path / "demo_out" / "top_view.png").exists()
+    assert (tmp_path / "demo_out" / "notes.txt").read_text() == "mine"
+
+
+def test_demo_refuses_to_write_into_the_sample_recording(small_sample, capsys):
+    code = main(["demo", "-o", str(small_sample / "out"), "--force"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "input bag" in err[-1]
+    assert not (small_sample / "out").exists()

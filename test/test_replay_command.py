@@ -120,7 +120,7 @@ def test_an_output_folder_holding_something_else_as_bag_is_not_deleted(flight, t
     bag, calib = flight
     (tmp_path / "bag").mkdir()
     (tmp_path / "bag" / "precious.txt").write_text("mine")
-    code = main(["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path)])
+    code = main(["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path), "--force"])
     assert code == 2 and "not a previous replay's output bag" in capsys.readouterr().err
     assert (tmp_path / "bag" / "precious.txt").read_text() == "mine"
 
@@ -197,3 +197,68 @@ def test_the_summary_lists_the_cameras_that_had_a_stream(flight, tmp_path, capsy
     argv = ["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path / "out"), "--no-bag"]
     assert main([*argv, "--no-plots"]) == 0
     assert "s of cam0, cam1, cam2 in " in capsys.readouterr().out
+
+
+def _listing(folder):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+@pytest.mark.parametrize("inside", ["", "out"])
+def test_the_input_bags_own_folder_is_refused_even_with_force(tmp_path, capsys, inside):
+    # `simulate` writes calib/ and truth.csv into the bag folder; `-o` pointing there
+    # (or below) wrote the replay's outputs into the recording itself.
+    bag, _ = write_flight(tmp_path, seconds=0.25)
+    before = _listing(bag)
+    out = bag / inside if inside else bag
+    code = main(["replay", str(bag), "--calib", str(bag.parent / "calib"), "-o", str(out),
+                 "--force"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1
+    assert err.startswith(f"uav-camera-array: {out}: ") and "input bag" in err
+    assert _listing(bag) == before
+
+
+def test_a_non_empty_folder_that_is_not_an_earlier_output_needs_force(flight, tmp_path, capsys):
+    bag, calib = flight
+    (tmp_path / "notes.txt").write_text("mine")
+    argv = ["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path), "--no-plots"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(tmp_path) in err and "--force" in err
+    assert _listing(tmp_path) == ["notes.txt"]
+    assert main([*argv, "--force"]) == 0
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+    assert (tmp_path / "tracks.csv").is_file()
+
+
+def test_a_rerun_removes_the_earlier_outputs_it_does_not_write_again(flight, tmp_path, capsys):
+    bag, calib = flight
+    argv = ["replay", str(bag), "--calib", str(calib), "-o", str(tmp_path)]
+    assert main(argv) == 0
+    assert (tmp_path / "bag").is_dir() and (tmp_path / "top_view.png").is_file()
+    (tmp_path / "plots").mkdir()  # e.g. `evaluate ... -o OUT/plots`: not the replay's
+    (tmp_path / "plots" / "top_view.png").write_bytes(b"not ours")
+    (tmp_path / "notes.txt").write_text("mine")
+    # An earlier output of ours: no --force needed.
+    assert main([*argv, "--no-bag", "--no-plots"]) == 0
+    assert _listing(tmp_path) == [
+        "detections.csv",
+        "notes.txt",
+        "plots",
+        "plots/top_view.png",
+        "report.json",
+        "tracks.csv",
+    ]
+
+
+def test_an_input_lying_where_the_replay_writes_is_refused(flight, tmp_path, capsys):
+    bag, calib = flight
+    out = tmp_path / "out"
+    argv = ["--calib", str(calib), "-o", str(out), "--no-plots"]
+    assert main(["replay", str(bag), *argv]) == 0
+    before = _listing(out / "bag")
+    # Replaying the output bag into its own folder would first remove it.
+    assert main(["replay", str(out / "bag"), *argv, "--force"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"uav-camera-array: {out}: ") and str(out / "bag") in err
+    assert _listing(out / "bag") == before

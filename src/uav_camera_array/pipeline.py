@@ -745,9 +745,14 @@ class _Outputs:
         return problems
 
 
+def _is_replay_bag(path: Path) -> bool:
+    """Whether ``path`` looks like a previous replay's output bag (empty, or metadata.yaml)."""
+    return path.is_dir() and (not any(path.iterdir()) or (path / "metadata.yaml").exists())
+
+
 def _remove_bag(path: Path) -> None:
     # Only a previous replay's output bag (metadata.yaml + storage files) is removed.
-    if path.is_dir() and (not any(path.iterdir()) or (path / "metadata.yaml").exists()):
+    if _is_replay_bag(path):
         for child in path.iterdir():
             if child.is_file():
                 child.unlink()
@@ -756,6 +761,92 @@ def _remove_bag(path: Path) -> None:
         raise ReplayError(
             f"{path}: exists and is not a previous replay's output bag; choose another -o"
         )
+
+
+# What a replay writes into OUT/ (report.json.tmp while the report is replaced):
+# the only names it ever overwrites or removes there.
+OUTPUT_NAMES = ("detections.csv", "tracks.csv", "report.json", "report.json.tmp", "bag")
+REPORT_KEYS = frozenset({"status", "bag", "calib", "cameras", "counts"})
+
+
+def is_replay_output(out_dir: str | Path) -> bool:
+    """Whether ``out_dir`` holds the ``report.json`` of an earlier replay (or demo)."""
+    try:
+        doc = json.loads((Path(out_dir) / "report.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and REPORT_KEYS <= doc.keys()
+
+
+def _output_names() -> tuple[str, ...]:
+    from .evaluation import PLOT_NAMES
+
+    return OUTPUT_NAMES + tuple(PLOT_NAMES)
+
+
+def check_output_folder(
+    out_dir: Path, inputs: Sequence[tuple[str, Path | None]], force: bool = False
+) -> bool:
+    """Refuse an OUT/ the replay must not write into; True if it is an earlier output of ours.
+
+    ``inputs``: (what, path) of the files the replay reads (the bag, the truth CSV).
+
+    Raises:
+        ReplayError: OUT/ is an input bag's folder or inside it (always); an
+            input lies where the replay writes (OUT/bag, OUT/tracks.csv, ...);
+            OUT/ is a non-empty folder without an earlier replay's report.json
+            and ``force`` is false.
+    """
+    out_r = out_dir.resolve()
+    ours = {out_r / name for name in _output_names()}
+    for what, path in inputs:
+        if path is None:
+            continue
+        p = path.resolve()
+        if what == "bag" and (out_r == p or p in out_r.parents):
+            where = (
+                "is the input bag's own folder" if out_r == p else f"is inside the input bag {path}"
+            )
+            raise ReplayError(
+                f"{out_dir}: {where}; the replay would write into its own input: choose another -o"
+            )
+        if any(p == o or o in p.parents for o in ours):
+            raise ReplayError(
+                f"{out_dir}: the {what} {path} is where the replay writes its outputs; "
+                "choose another -o"
+            )
+    if not out_dir.is_dir() or not any(out_dir.iterdir()):
+        return False
+    if is_replay_output(out_dir):
+        return True
+    if not force:
+        raise ReplayError(
+            f"{out_dir}: not empty and not an earlier replay's output (no report.json of "
+            "ours); choose another -o, or --force to write into it (files of other names "
+            "are left alone)"
+        )
+    return False
+
+
+def _remove_stale_outputs(out_dir: Path, write_bag: bool, stats: ReplayStats) -> None:
+    """Remove what an earlier replay wrote into OUT/ that this run may not write again.
+
+    The plots are drawn again only with truth and matplotlib, the bag only
+    without ``--no-bag``: old ones would pass for this run's. Only the replay's
+    own names are touched (a bag only if it is one).
+    """
+    from .evaluation import PLOT_NAMES
+
+    for name in (*PLOT_NAMES, "report.json.tmp"):
+        path = out_dir / name
+        if path.is_file() or path.is_symlink():
+            path.unlink()
+    old_bag = out_dir / "bag"
+    if not write_bag and old_bag.exists():
+        if _is_replay_bag(old_bag):
+            _remove_bag(old_bag)
+        else:
+            stats.warn(f"{old_bag}: not a replay's output bag; left as it is")
 
 
 def replay(
@@ -771,6 +862,7 @@ def replay(
     plots: bool = True,
     progress: bool | None = None,
     stream: TextIO | None = None,
+    force: bool = False,
 ) -> ReplayResult:
     """Run detection → association → triangulation/tracking over ``bag``; write ``out``/.
 
@@ -783,9 +875,15 @@ def replay(
     count); ``executor``: ``thread``, ``process`` or ``inline``. ``progress``:
     None shows the bar when ``stream`` (default stderr) is a terminal.
 
+    ``out`` must not be the bag's folder or inside it, and, unless ``force``, must
+    be new, empty or an earlier replay's output (its ``report.json``); over an
+    earlier output, the plots and bag of that run this one does not write again
+    are removed (never files of other names, see :func:`check_output_folder`).
+
     Raises:
-        ReplayError: a missing bag, no usable topic, an unusable output folder,
-            or a failure part-way (raised after writing what was processed).
+        ReplayError: a missing bag, no usable topic, an unusable or refused
+            output folder, no usable frame at all, or a failure part-way (raised
+            after writing what was processed).
         BagError: the bag cannot be opened.
         CalibrationError: ``calib`` is unusable.
         ConfigError: bad parameters in ``config``.
@@ -819,6 +917,9 @@ def replay(
         infos = probe.topics
     plan = plan_topics({t: i.msgtype for t, i in infos.items()}, cameras)
     truth_csv = Path(truth) if truth is not None else (None if plan.truth else find_truth(bag))
+    earlier = check_output_folder(
+        out_dir, [("bag", bag), ("ground truth", truth_csv), ("calibration", Path(calib))], force
+    )
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -828,6 +929,13 @@ def replay(
     run = _ReplayRun(
         bag, rig, settings, plan, infos, stream if stream is not None else sys.stderr, cameras
     )
+    if earlier:
+        try:
+            _remove_stale_outputs(out_dir, write_bag, run.stats)
+        except OSError as exc:
+            raise ReplayError(
+                f"{out_dir}: cannot remove the earlier replay's outputs: {exc.strerror or exc}"
+            ) from exc
     run.execute(
         out_dir,
         workers=workers if workers is not None else (os.cpu_count() or 1),

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..errors import UserError
 from ..pipeline import find_data, replay
-from .replay import check_workers, print_summary
+from .replay import add_force_option, check_workers, print_summary
 
 SAMPLE = "sample"
 
@@ -58,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         default=Path("demo_out"),
         metavar="OUT",
-        help="output folder (default: ./demo_out)",
+        help="output folder (default: ./demo_out; an earlier demo's outputs there are replaced)",
     )
     parser.add_argument(
         "--workers",
@@ -67,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="N",
         help="parallel decode + detection lanes (default: CPU count)",
     )
+    add_force_option(parser)
     parser.add_argument("--no-plots", action="store_true", help="do not draw the evaluation plots")
     parser.set_defaults(func=run)
 
@@ -76,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
     check_workers(args.workers)
     bag, calib = sample_bag()
     print(f"demo: replaying the sample recording {bag}", file=sys.stdout)
-    result = replay(bag, calib, args.out, workers=args.workers, plots=not args.no_plots)
+    result = replay(
+        bag, calib, args.out, workers=args.workers, plots=not args.no_plots, force=args.force
+    )
     print_summary(result, sys.stdout)
     if result.evaluation is None:
         print("demo: the sample has no ground truth; nothing to score", file=sys.stderr)

@@ -34,7 +34,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--calib", type=Path, required=True, metavar="DIR", help="calib/ folder of the rig"
     )
     parser.add_argument(
-        "-o", "--out", type=Path, required=True, metavar="OUT", help="output folder"
+        "-o",
+        "--out",
+        type=Path,
+        required=True,
+        metavar="OUT",
+        help="output folder: new, empty or an earlier replay's (whose outputs are replaced); "
+        "never the bag's own folder",
     )
     parser.add_argument(
         "--config",
@@ -56,6 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="thread",
         help="run the lanes in threads (default; cv2 releases the GIL) or processes",
     )
+    add_force_option(parser)
     parser.add_argument("--no-bag", action="store_true", help="do not write the output rosbag2")
     parser.add_argument("--no-plots", action="store_true", help="do not draw the evaluation plots")
     parser.add_argument(
@@ -66,6 +73,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="ground-truth CSV (default: the bag's /ground_truth/tracks or a truth.csv beside it)",
     )
     parser.set_defaults(func=run)
+
+
+def add_force_option(parser: argparse.ArgumentParser) -> None:
+    """``--force`` of ``replay`` and ``demo``: write into a non-empty folder of other files."""
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="write into OUT even if it is a non-empty folder that holds no earlier replay "
+        "output (the replay's own file names in it are overwritten, other files left alone)",
+    )
 
 
 def check_workers(workers: int | None) -> None:
@@ -92,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         write_bag=not args.no_bag,
         truth=args.truth,
         plots=not args.no_plots,
+        force=args.force,
     )
     print_summary(result, sys.stdout)
     return 0

@@ -97,3 +97,20 @@ def test_demo_refuses_to_write_into_the_sample_recording(small_sample, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "input bag" in err[-1]
     assert not (small_sample / "out").exists()
+
+
+def test_demo_exits_2_when_no_frame_fits_the_calibration(tmp_path, monkeypatch, capsys):
+    from test_pipeline import rig_of, write_flight
+
+    from uav_camera_array.calibration.io import Rig, save_rig
+    from uav_camera_array.camera import Camera, Intrinsics
+
+    bag, _ = write_flight(tmp_path / "sample", seconds=0.25)
+    big = Rig([Camera(c.name, Intrinsics.create(2048, 2048, 1700.0, name=c.name), c.pose)
+               for c in rig_of().cameras])  # fmt: skip
+    save_rig(tmp_path / "big_calib", big)
+    monkeypatch.setattr(demo, "sample_bag", lambda: (bag, tmp_path / "big_calib"))
+    out = tmp_path / "demo"
+    assert main(["demo", "-o", str(out)]) == 2
+    assert "no usable frames" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert json.loads((out / "report.json").read_text())["status"] == "failed"

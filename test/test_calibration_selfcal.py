@@ -262,3 +262,80 @@ def test_a_survey_of_fewer_than_three_flying_cameras_is_refused_up_front():
     frames = fly(cams, duration=3.0)
     with pytest.raises(SelfCalError, match="--survey: 2 of the surveyed cameras"):
         self_calibrate(frames, intr(cams), survey(cams[:2]))
+
+
+def runway_rig() -> list[Camera]:
+    """The bundled sample's array: two cameras 24 m apart looking the same way along the
+    approach (a near-parallel baseline: the epipolar constraint pins mostly one image
+    direction), and a third one off to the side."""
+
+    def cam(name, pos, look, fov):
+        f = 320.0 / math.tan(math.radians(fov) / 2)
+        return Camera(name, Intrinsics.create(640, 512, f, D=[-0.07, 0.015, 0, 0, 0], name=name),
+                      Pose.look_at(pos, look))  # fmt: skip
+
+    return [
+        cam("cam0", (-12.0, 90.0, 1.5), (0.0, -200.0, 35.0), 50.0),
+        cam("cam1", (12.0, 90.0, 1.5), (0.0, -200.0, 35.0), 50.0),
+        cam("cam2", (-35.0, 40.0, 3.0), (0.0, -200.0, 40.0), 55.0),
+    ]
+
+
+def test_with_two_uavs_in_view_each_cameras_tracks_pair_up_by_uav_not_as_ghosts():
+    from uav_camera_array.calibration.selfcal import _corresponding_fit
+
+    cams = runway_rig()[:2]
+    landing = LinearTrajectory((0.0, -330.0, 31.5), (0.0, 18.0, -18.0 * math.tan(math.radians(6))))
+    circling = CircleTrajectory((10.0, -170.0, 55.0), 50.0, -13.0 / 50.0, phase=math.pi / 2)
+    timing = [CameraTiming(20.0, 0.0), CameraTiming(20.0, 0.013)]
+    det = DetectorModel(sigma_px=0.1, p_miss=0.01, false_per_frame=0.05)
+    sim = simulate_detections(cams, [landing, circling], 20.0, det, timing, seed=1)
+    params = SelfCalParams()
+    tracks = {}
+    uav = {}  # camera -> truth id of each 2D track
+    for c in cams:
+        frames = [f for f in sim.frames if f.camera == c.name]
+        tr = link_tracks(c.name, c.intrinsics, frames, 0.0, params)
+        truth = {
+            (round(f.stamp, 6), round(float(u), 4), round(float(v), 4)): int(lab)
+            for f, labs in zip(sim.frames, sim.labels) if f.camera == c.name
+            for (u, v), lab in zip(f.uv, labs)
+        }  # fmt: skip
+        lab = np.array(
+            [truth[(round(t, 6), round(u, 4), round(v, 4))] for t, (u, v) in zip(tr.t, tr.uv)]
+        )
+        tracks[c.name] = tr
+        uav[c.name] = np.array(
+            [np.bincount(lab[tr.track == k] + 1).argmax() - 1 for k in range(tr.n_tracks)]
+        )
+    a, b = tracks["cam0"], tracks["cam1"]
+    assert {1, 2} <= set(uav["cam0"]) and {1, 2} <= set(uav["cam1"])
+    f = a.camera.focal_px
+    E, inl, allowed, *_ = _corresponding_fit(
+        a, b, np.arange(len(a)), 0.0, 0.0, params.coarse_px / f, params, 300
+    )
+    assert E is not None
+    pairs = np.argwhere(allowed)
+    # every pairing is of one UAV with itself, and both UAVs are paired
+    assert all(uav["cam0"][i] == uav["cam1"][j] for i, j in pairs)
+    assert {int(uav["cam0"][i]) for i, _ in pairs} >= {1, 2}
+    # the inliers cover (nearly) all sightings of both UAVs in cam0
+    assert inl.sum() >= 0.9 * np.isin(uav["cam0"][a.track], [1, 2]).sum()
+
+
+def test_the_runway_rig_with_a_landing_and_a_circling_uav_calibrates_to_the_truth():
+    cams = runway_rig()
+    landing = LinearTrajectory((0.0, -330.0, 31.5), (0.0, 18.0, -18.0 * math.tan(math.radians(6))))
+    circling = CircleTrajectory((10.0, -170.0, 55.0), 50.0, -13.0 / 50.0, phase=math.pi / 2)
+    timing = [CameraTiming(20.0, 0.0), CameraTiming(20.0, 0.013), CameraTiming(20.0, 0.027)]
+    det = DetectorModel(sigma_px=0.1, p_miss=0.01, false_per_frame=0.05)
+    sim = simulate_detections(cams, [landing, circling], 20.0, det, timing, seed=1)
+    res = self_calibrate(sim.frames, intr(cams), BaselineScale("cam0", "cam1", 24.0))
+    assert not res.excluded
+    src = np.array([res.cameras[c.name].center for c in cams])
+    dst = np.array([c.center for c in cams])
+    s, Q, T = similarity(src, dst)
+    # 0.1 px noise at 100-400 m range over a 24 m baseline: decimetres, not metres
+    assert np.all(np.linalg.norm(s * src @ Q.T + T - dst, axis=1) < 0.2)
+    for n in ("cam1", "cam2"):
+        assert abs(res.reports[n].offset) < 0.02, n

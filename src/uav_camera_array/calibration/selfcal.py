@@ -423,11 +423,121 @@ class _Pair:
 
 
 def _pair_rows(
-    a: CameraTracks, b: CameraTracks, rows: np.ndarray, delta: float, slope: float, gap: float
+    a: CameraTracks,
+    b: CameraTracks,
+    rows: np.ndarray,
+    delta: float,
+    slope: float,
+    gap: float,
+    allowed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a-row, a bearing, b bearing) of every (a-row, b-track) pairing at this clock;
+    with ``allowed`` ((Ka, Kb) bool) only those of corresponding track pairs."""
+    r, _, ba, bb = _pair_rows_tracks(a, b, rows, delta, slope, gap, allowed)
+    return r, ba, bb
+
+
+def _pair_rows_tracks(
+    a: CameraTracks,
+    b: CameraTracks,
+    rows: np.ndarray,
+    delta: float,
+    slope: float,
+    gap: float,
+    allowed: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """As :func:`_pair_rows`, returning the b-track of each pairing too."""
     ta = a.t[rows]
-    q, _, bb = interpolate_tracks(b, ta + delta + slope * ta, gap)
-    return rows[q], a.bearing[rows[q]], bb
+    q, kb, bb = interpolate_tracks(b, ta + delta + slope * ta, gap)
+    if allowed is not None and q.size:
+        keep = allowed[a.track[rows[q]], kb]
+        q, kb, bb = q[keep], kb[keep], bb[keep]
+    return rows[q], kb, a.bearing[rows[q]], bb
+
+
+def _track_span(ct: CameraTracks) -> np.ndarray:
+    """(K, 2) first and last local stamp of each track."""
+    if ct.n_tracks == 0:
+        return np.zeros((0, 2))
+    return np.stack([ct.t[ct.bounds[:-1]], ct.t[ct.bounds[1:] - 1]], axis=1)
+
+
+def _overlaps(span: np.ndarray, k: int, others: np.ndarray) -> bool:
+    """Whether track ``k`` overlaps in time any of ``others`` (rows of ``span``)."""
+    return bool(np.any((span[others, 0] < span[k, 1]) & (span[others, 1] > span[k, 0])))
+
+
+# track pairs tried as seeds of a correspondence hypothesis, and as its extensions
+_SEEDS = 4
+_EXTENSIONS = 8
+
+
+def _corresponding_fit(
+    a: CameraTracks,
+    b: CameraTracks,
+    rows: np.ndarray,
+    delta: float,
+    slope: float,
+    thr: float,
+    params: SelfCalParams,
+    iters: int,
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Essential matrix of ``a`` and ``b`` at this clock, fitted to the sightings of
+    corresponding 2D tracks only, and which tracks correspond.
+
+    Several UAVs in view at once pair every sighting in ``a`` with every UAV in
+    ``b``: with two UAVs half the pairings are ghosts, and a geometry that takes in
+    part of the true and part of the ghost pairings counts more inliers than the
+    true one (a near-parallel baseline constrains only one image direction), so
+    RANSAC over all pairings locks onto wrong clocks. A UAV is one track at a time
+    in each camera, so a hypothesis is a set of track pairs, one-to-one among tracks
+    that overlap in time (a track broken in one camera may pair with several in
+    sequence). Each of the ``_SEEDS`` track pairs with most common sightings seeds
+    one; the others extend it when a joint fit takes in at least half of their
+    sightings (a straight track alone fits a whole family of geometries, so a
+    pair is judged by a joint fit, not against the seed's). The hypothesis with the
+    most inliers wins.
+
+    Returns ``(E, inlier mask, allowed (Ka, Kb) bool, a-rows, a bearings,
+    b bearings)`` over the rows of the winning track pairs (E None: no fit).
+    """
+    r, kb, ba, bb = _pair_rows_tracks(a, b, rows, delta, slope, params.max_gap)
+    ka = a.track[r]
+    nb = max(b.n_tracks, 1)
+    key = ka * nb + kb
+    pairs, counts = np.unique(key, return_counts=True)
+    ok = counts >= max(params.min_track_length, 5)
+    pairs, counts = pairs[ok], counts[ok]
+    order = np.argsort(-counts, kind="stable")[:_EXTENSIONS]
+    pairs, counts = pairs[order], counts[order]
+    span_a = _track_span(a)
+    span_b = _track_span(b) - delta  # in a's clock
+    best: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+    for seed in pairs[:_SEEDS]:
+        acc = [int(seed)]
+        sel = key == seed
+        E, inl = _essential(ba[sel], bb[sel], thr, params.seed, iters)
+        if E is None:
+            continue
+        for c, n_c in zip(pairs, counts):
+            i, j = divmod(int(c), nb)
+            acc_a = np.array([p // nb for p in acc if p % nb == j], dtype=np.int64)
+            acc_b = np.array([p % nb for p in acc if p // nb == i], dtype=np.int64)
+            if c in acc or _overlaps(span_a, i, acc_a) or _overlaps(span_b, j, acc_b):
+                continue
+            trial = np.isin(key, acc + [int(c)])
+            E2, inl2 = _essential(ba[trial], bb[trial], thr, params.seed, iters)
+            if E2 is not None and inl2.sum() - inl.sum() >= 0.5 * n_c:
+                acc.append(int(c))
+                sel, E, inl = trial, E2, inl2
+        if best is None or inl.sum() > best[0]:
+            best = (int(inl.sum()), E, sel, inl)
+    allowed = np.zeros((a.n_tracks, b.n_tracks), dtype=bool)
+    if best is None:
+        return None, np.zeros(0, bool), allowed, r[:0], ba[:0], bb[:0]
+    _, E, sel, inl = best
+    allowed[ka[sel], kb[sel]] = True
+    return E, inl, allowed, r[sel], ba[sel], bb[sel]
 
 
 def _plateau_centre(grid: np.ndarray, scores: np.ndarray) -> float:
@@ -515,11 +625,14 @@ def initial_pair(
     grid = np.arange(-params.max_offset, params.max_offset + 1e-9, params.offset_step)
     scores = np.zeros(grid.size, dtype=np.int64)
     for i, d in enumerate(grid):
-        _, ba, bb = _pair_rows(a, b, rows, d, 0.0, params.max_gap)
-        if ba.shape[0] < params.min_common:
+        if _pair_rows(a, b, rows, d, 0.0, params.max_gap)[0].size < params.min_common:
             continue
-        # a few hundred hypotheses score an offset; the final fit below takes more
-        _, inl = _essential(ba, bb, params.coarse_px / f, params.seed, _SEARCH_ITERS)
+        # a few hundred hypotheses score an offset; the final fit below takes more.
+        # Only sightings of corresponding tracks count: with several UAVs in view the
+        # ghost pairings would otherwise outvote the true geometry at wrong offsets.
+        _, inl, *_ = _corresponding_fit(
+            a, b, rows, d, 0.0, params.coarse_px / f, params, _SEARCH_ITERS
+        )
         scores[i] = int(inl.sum())
     if scores.max(initial=0) < params.min_common:
         best_rows = 0
@@ -535,13 +648,14 @@ def initial_pair(
             f"offset within +-{params.max_offset:g} s (best {int(scores.max(initial=0))} inliers)"
         )
     delta = _plateau_centre(grid, scores)
-    _, ba, bb = _pair_rows(a, b, rows, delta, 0.0, params.max_gap)
-    _check_not_degenerate(a.name, ba)
-    E, inl = _essential(ba, bb, params.coarse_px / f, params.seed)
+    E, inl, allowed, _, ba, _ = _corresponding_fit(
+        a, b, rows, delta, 0.0, params.coarse_px / f, params, 2000
+    )
+    _check_not_degenerate(a.name, b.name, ba, int(rows.size), "pair up")
     assert E is not None
     # Clock rate: the offset that best fits E in windows of the flight.
-    delta, slope = _refine_timing_pair(a, b, E, delta, params)
-    all_rows, ba, bb = _pair_rows(a, b, np.arange(n), delta, slope, params.max_gap)
+    delta, slope = _refine_timing_pair(a, b, E, delta, params, allowed)
+    all_rows, ba, bb = _pair_rows(a, b, np.arange(n), delta, slope, params.max_gap, allowed)
     sub = np.arange(all_rows.size)
     if sub.size > 4 * params.sample:
         sub = np.sort(rng.choice(sub.size, 4 * params.sample, replace=False))
@@ -571,7 +685,9 @@ def initial_pair(
             f"{b.name}: only {a_rows.size} sightings shared with {a.name} triangulate "
             "(cameras too close together for the flight's range?)"
         )
-    _check_not_degenerate(a.name, a.bearing[a_rows])
+    _check_not_degenerate(
+        a.name, b.name, a.bearing[a_rows], int(np.unique(all_rows).size), "triangulate"
+    )
     return _Pair(R, t, delta, slope, int(inl.sum()), int(sub.size), X, a_rows)
 
 
@@ -579,15 +695,38 @@ def _skew3(v: np.ndarray) -> np.ndarray:
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
-def _check_not_degenerate(name: str, bearings: np.ndarray) -> None:
-    # A straight flight and the camera centre span a plane: its bearings have no
-    # third dimension, and the epipolar geometry is not determined by them.
+def _check_not_degenerate(
+    name: str, partner: str, bearings: np.ndarray, n_of: int, what: str
+) -> None:
+    """Refuse a pair whose sightings in ``name`` span (almost) only a plane.
+
+    A straight flight and the camera centre span a plane: its bearings have no
+    third dimension, and the epipolar geometry is not determined by them. The
+    measure is the smallest singular value of the bearings against the largest
+    (1 % needed). When most of the ``n_of`` sightings were used that is the
+    flight's shape ("degenerate flight"); when only a few of them ``what`` (a weak
+    pair fit, most sightings rejected), it is blamed on the pair, so that another
+    partner is tried.
+
+    Raises:
+        SelfCalError: the bearings span less than 1 % out of one plane.
+    """
     sv = np.linalg.svd(bearings, compute_uv=False)
-    if sv.size < 3 or sv[2] < 0.01 * sv[0]:
+    ratio = float(sv[2] / sv[0]) if sv.size >= 3 and sv[0] > 0 else 0.0
+    if ratio >= 0.01:
+        return
+    k = int(bearings.shape[0])
+    spread = f"spanning {100 * ratio:.2f} % out of one plane through {name} (need 1 %)"
+    if k >= 0.5 * n_of:
         raise SelfCalError(
-            f"degenerate flight: the sightings in {name} lie on one straight line "
+            f"degenerate flight: {k} of {n_of} {name} sightings {what} with {partner}, "
+            f"{spread}: seen from {name} the flight is one straight line "
             "(fly a curved, climbing path)"
         )
+    raise SelfCalError(
+        f"{partner}: only {k} of {n_of} {name} sightings {what} with {partner}, {spread}: "
+        "too weak a pair fit to place the pair"
+    )
 
 
 def _window_grid(params: SelfCalParams) -> np.ndarray:
@@ -657,13 +796,19 @@ def _track_offsets(
 
 
 def _refine_timing_pair(
-    a: CameraTracks, b: CameraTracks, E: np.ndarray, delta: float, params: SelfCalParams
+    a: CameraTracks,
+    b: CameraTracks,
+    E: np.ndarray,
+    delta: float,
+    params: SelfCalParams,
+    allowed: np.ndarray | None = None,
 ) -> tuple[float, float]:
-    """Offset of ``b``'s clock against ``a``'s as a line in time, against a fixed E."""
+    """Offset of ``b``'s clock against ``a``'s as a line in time, against a fixed E
+    (with ``allowed``: over the sightings of corresponding tracks only)."""
     cap = 3 * params.coarse_px / _focal(a)
 
     def cost(rows: np.ndarray, d: float) -> tuple[float, int]:
-        r, ba, bb = _pair_rows(a, b, rows, d, 0.0, params.max_gap)
+        r, ba, bb = _pair_rows(a, b, rows, d, 0.0, params.max_gap, allowed)
         if r.size < 10:
             return np.inf, 0
         err = _epipolar_angle(E, ba, bb)

@@ -394,3 +394,46 @@ def test_selfcal_refuses_an_unknown_name_in_a_selfcal_section_naming_the_file(
     err = capsys.readouterr().err.strip().splitlines()
     name = "nod_rate" if "nod_rate" in section else "calib_dir"
     assert len(err) == 1 and f"{typo}: selfcal: unknown parameter {name}" in err[0]
+
+
+def test_selfcal_refuses_a_negative_seed_in_one_line(tmp_path, capsys):
+    cfg = tmp_path / "selfcal.yaml"
+    cfg.write_text("selfcal:\n  ros__parameters:\n    seed: -1\n")
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(tmp_path),
+               "--baseline", "cam0", "cam1", "10", "--config", str(cfg)])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{cfg}: selfcal: seed: -1 is below the minimum 0" in err[0]
+
+
+def test_selfcal_writes_status_ok_and_no_warnings_for_a_good_flight(tmp_path, capsys):
+    cams, calib = write_flight(tmp_path)
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "cam1", str(d), "-o", str(tmp_path / "out")])  # fmt: skip
+    assert rc == 0
+    report = json.loads((tmp_path / "out" / "selfcal_report.json").read_text())
+    assert report["status"] == "ok" and report["warnings"] == []
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_selfcal_writes_a_failed_result_but_exits_1_naming_the_figure(
+    tmp_path, capsys, monkeypatch
+):
+    from uav_camera_array.calibration import selfcal
+
+    cams, calib = write_flight(tmp_path, duration=8.0)
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    reason = "final rms 0.678 px is 8.7 x the pair adjustment's 0.078 px"
+    monkeypatch.setattr(selfcal, "judge", lambda result, params: ("failed", [reason], {}))
+    out_dir = tmp_path / "out"
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "cam1", str(d), "-o", str(out_dir)])  # fmt: skip
+    assert rc == 1
+    # what was computed is kept, marked as failed
+    assert (out_dir / "extrinsics.yaml").exists() and (out_dir / "selfcal.png").exists()
+    report = json.loads((out_dir / "selfcal_report.json").read_text())
+    assert report["status"] == "failed" and report["warnings"] == [reason]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert f"warning: {reason}" in err
+    assert err[-1].startswith(f"selfcal: the calibration is unusable ({reason})")

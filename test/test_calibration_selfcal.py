@@ -9,9 +9,12 @@ import pytest
 
 from uav_camera_array.calibration.selfcal import (
     BaselineScale,
+    CameraReport,
     SelfCalError,
     SelfCalParams,
+    SelfCalResult,
     SurveyScale,
+    judge,
     link_tracks,
     self_calibrate,
     similarity,
@@ -196,10 +199,14 @@ def test_a_camera_that_saw_too_little_of_the_flight_is_named():
     assert "need" in res.excluded["sky"]
 
 
-def test_a_straight_flight_is_refused_as_degenerate():
+def test_a_straight_flight_is_refused_as_degenerate_naming_what_was_measured():
     cams = small_rig()
     line = LinearTrajectory((-30.0, -10.0, 30.0), (6.0, 2.0, 0.5))
-    with pytest.raises(SelfCalError, match="degenerate flight"):
+    with pytest.raises(
+        SelfCalError,
+        match=r"degenerate flight: \d+ of \d+ \w+ sightings pair up with \w+, "
+        r"spanning \d+\.\d+ % out of one plane through \w+ \(need 1 %\)",
+    ):
         self_calibrate(
             fly(cams, duration=10.0, trajectory=line, outliers=0.0), intr(cams), survey(cams)
         )
@@ -331,7 +338,7 @@ def test_the_runway_rig_with_a_landing_and_a_circling_uav_calibrates_to_the_trut
     det = DetectorModel(sigma_px=0.1, p_miss=0.01, false_per_frame=0.05)
     sim = simulate_detections(cams, [landing, circling], 20.0, det, timing, seed=1)
     res = self_calibrate(sim.frames, intr(cams), BaselineScale("cam0", "cam1", 24.0))
-    assert not res.excluded
+    assert not res.excluded and res.status == "ok", res.warnings
     src = np.array([res.cameras[c.name].center for c in cams])
     dst = np.array([c.center for c in cams])
     s, Q, T = similarity(src, dst)
@@ -339,3 +346,42 @@ def test_the_runway_rig_with_a_landing_and_a_circling_uav_calibrates_to_the_trut
     assert np.all(np.linalg.norm(s * src @ Q.T + T - dst, axis=1) < 0.2)
     for n in ("cam1", "cam2"):
         assert abs(res.reports[n].offset) < 0.02, n
+
+
+def test_a_correct_calibration_is_judged_ok(rig_and_result):
+    _, res = rig_and_result
+    assert res.status == "ok" and res.warnings == []
+    assert res.stats["quality"]["status"] == "ok"
+
+
+def test_clock_rates_beyond_the_plausible_are_flagged_with_their_figure(rig_and_result):
+    _, res = rig_and_result
+    # rates are against the reference (sky, +300 ppm): cam2 (-800 ppm) is -1100 ppm off
+    # it, beyond a 400 ppm limit but within 5x of it; cam0 and cam1 are within it
+    status, warnings, _ = judge(res, SelfCalParams(max_clock_rate=4e-4))
+    assert res.reference == "sky" and status == "suspect"
+    assert len(warnings) == 1 and warnings[0].startswith("cam2: clock rate -1")
+    assert "ppm is beyond max_clock_rate (400 ppm)" in warnings[0]
+
+
+def test_the_sample_flights_confidently_wrong_figures_are_judged_failed():
+    """The figures of the two-UAV sample before tracks were paired by UAV: the pair
+    fitted at 0.078 px, the array at 0.68 px, clocks 'drifting' 1 % and 3.3 %."""
+
+    def rep(rate):
+        return CameraReport(800, 611, 0.61, 0.5, 0.0, rate)
+
+    rounds = [
+        {"cameras": ["cam0", "cam1"], "final_rms_px": 0.067},
+        {"cameras": ["cam0", "cam1"], "final_rms_px": 0.078},
+        {"cameras": ["cam0", "cam1", "cam2"], "final_rms_px": 0.678},
+    ]
+    res = SelfCalResult(
+        {}, {"cam0": rep(0.0), "cam1": rep(-0.0104), "cam2": rep(0.033)}, {}, "cam0", 0.0,
+        np.zeros((0, 3)), np.zeros(0), np.zeros(0), {"adjustment_rounds": rounds},
+    )  # fmt: skip
+    status, warnings, figures = judge(res, SelfCalParams())
+    assert status == "failed"
+    assert "final rms 0.678 px is 8.7 x the pair adjustment's 0.078 px" in warnings[0]
+    assert any(w.startswith("cam2: clock rate +33000 ppm is beyond 5 x") for w in warnings)
+    assert figures["rms_ratio_to_pair"] == pytest.approx(0.678 / 0.078)

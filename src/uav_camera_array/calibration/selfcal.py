@@ -141,7 +141,13 @@ class SelfCalParams:
         "(scipy least_squares, soft-L1, lsmr)",
         choices=("lm", "trf"),
     )
-    seed: int = param(0, "RANSAC subsampling seed")
+    seed: int = param(0, "RANSAC subsampling seed", min=0)
+    max_clock_rate: float = param(
+        2e-3,
+        "clock-rate error against the reference camera above which the result is flagged "
+        "suspect (5x: failed); two quartz clocks differ by ~1e-4",
+        min=1e-6,
+    )
 
 
 @dataclass(frozen=True)
@@ -189,6 +195,8 @@ class SelfCalResult:
     trajectory_times: np.ndarray
     trajectory_segment: np.ndarray
     stats: dict = field(default_factory=dict)
+    status: str = "ok"  # "ok", "suspect" or "failed": see :func:`judge`
+    warnings: list[str] = field(default_factory=list)
 
 
 # ------------------------------------------------------------------ 2D tracks
@@ -1819,9 +1827,75 @@ def self_calibrate(
     for n in per:
         if n not in cams_out and n not in out_excl:
             out_excl[n] = f"{n}: not placed"
-    return SelfCalResult(
+    result = SelfCalResult(
         cams_out, reports, out_excl, ref, t0, P_out, st.nodes.T + t0, st.nodes.seg, stats
     )
+    result.status, result.warnings, figures = judge(result, params)
+    stats["quality"] = {"status": result.status, "warnings": result.warnings, **figures}
+    for w in result.warnings:
+        log.warning("selfcal %s: %s", result.status, w)
+    return result
+
+
+def judge(result: SelfCalResult, params: SelfCalParams) -> tuple[str, list[str], dict]:
+    """Whether a finished calibration can be trusted: ``(status, warnings, figures)``.
+
+    The adjustment always converges to *something*; a wrong clock lock or a wrong
+    pairing of sightings converges too, to a confident-looking but wrong array. Its
+    signs, each named with the measured figure:
+
+    - the final rms over the sightings assigned to the flight is more than twice
+      the pair adjustment's (the cameras registered later do not fit the pair's
+      trajectory) and above 0.1 ``ransac_px``: suspect; three times and above
+      0.25 ``ransac_px``: failed;
+    - the final rms is above ``ransac_px`` (worse than the searches assumed): suspect;
+    - a clock-rate error (against the reference camera) above ``max_clock_rate``
+      (two quartz clocks differ by ~1e-4):
+      suspect; above five times that (a wrong lock absorbing geometry): failed;
+    - under half of a camera's tracked sightings fit (clutter or a wrong pose): suspect.
+
+    ``status`` is ``ok``, ``suspect`` (usable with care; the warnings say why) or
+    ``failed`` (clearly unusable).
+    """
+    rounds = result.stats.get("adjustment_rounds", [])
+    pair = [r for r in rounds if len(r.get("cameras", [])) == 2]
+    final = rounds[-1]["final_rms_px"] if rounds else float("nan")
+    pair_rms = pair[-1]["final_rms_px"] if pair else float("nan")
+    failed: list[str] = []
+    suspect: list[str] = []
+    figures = {"final_rms_px": final, "pair_rms_px": pair_rms, "ransac_px": params.ransac_px}
+    if rounds and pair and len(rounds) > len(pair):
+        ratio = final / max(pair_rms, 1e-9)
+        figures["rms_ratio_to_pair"] = ratio
+        msg = (
+            f"final rms {final:.3f} px is {ratio:.1f} x the pair adjustment's {pair_rms:.3f} px "
+            "(the other cameras do not fit the pair's flight: wrong clock lock or pairing?)"
+        )
+        if ratio > 3.0 and final > 0.25 * params.ransac_px:
+            failed.append(msg)
+        elif ratio > 2.0 and final > 0.1 * params.ransac_px:
+            suspect.append(msg)
+    if final > params.ransac_px:
+        suspect.append(f"final rms {final:.3f} px is above ransac_px {params.ransac_px:g} px")
+    for name, rep in result.reports.items():
+        if abs(rep.rate) > 5.0 * params.max_clock_rate:
+            failed.append(
+                f"{name}: clock rate {1e6 * rep.rate:+.0f} ppm is beyond 5 x max_clock_rate "
+                f"({1e6 * params.max_clock_rate:.0f} ppm): no real clock drifts so; a wrong lock"
+            )
+        elif abs(rep.rate) > params.max_clock_rate:
+            suspect.append(
+                f"{name}: clock rate {1e6 * rep.rate:+.0f} ppm is beyond max_clock_rate "
+                f"({1e6 * params.max_clock_rate:.0f} ppm)"
+            )
+        frac = rep.n_inliers / max(rep.n_sightings, 1)
+        if frac < 0.5:
+            suspect.append(
+                f"{name}: only {rep.n_inliers} of {rep.n_sightings} tracked sightings "
+                f"({100 * frac:.0f} %) fit within outlier_px {params.outlier_px:g} px"
+            )
+    status = "failed" if failed else ("suspect" if suspect else "ok")
+    return status, failed + suspect, figures
 
 
 def _frame(

@@ -8,7 +8,10 @@ paper 3.1): reads a flight's detections CSV and the cameras' intrinsics
 ``OUT/selfcal_report.json`` and ``OUT/selfcal.png`` (top and front view of the
 cameras and the reconstructed flight). Prints per camera the sightings, inliers,
 residual rms and clock; cameras that could not be placed are named with the
-reason (exit status 1, the others still written).
+reason (exit status 1, the others still written). The result is judged
+(:func:`~uav_camera_array.calibration.selfcal.judge`): its ``status`` (ok,
+suspect, failed) and warnings go to the report and stderr; a failed result is
+still written but exits 1 with a one-line reason.
 
 Settings come from the ``selfcal`` section of ``--config`` parameter files (see
 :class:`~uav_camera_array.calibration.selfcal.SelfCalParams`); the options below
@@ -204,6 +207,8 @@ def report_document(
     return {
         "inputs": inputs,
         "clock_model": "t_true = t + offset + rate * (t - t0), reference camera offset = rate = 0",
+        "status": result.status,
+        "warnings": result.warnings,
         "reference_camera": result.reference,
         "t0": result.t0,
         "cameras": cams,
@@ -229,6 +234,10 @@ def format_report(result: SelfCalResult) -> str:
             f"{1e6 * r.rate:+9.1f}  {pos:>30}"
         )
     lines.append(f"reference clock: {result.reference}")
+    lines.append(
+        f"status: {result.status}"
+        + (f" ({len(result.warnings)} warnings)" if result.warnings else "")
+    )
     for info in result.stats.get("adjustment_rounds", []):
         lines.append(
             f"adjustment {'+'.join(info['cameras'])}: {info['n_sightings']} sightings, "
@@ -245,7 +254,7 @@ def run(
     progress: bool | None = None,
 ) -> int:
     """Self-calibrate and write the calibration and the report; 0, or 1 if a camera
-    could not be placed.
+    could not be placed or the result was judged failed (still written).
 
     Progress (detection frames read, then each stage of the calibration) goes to
     ``err`` (stderr) when it is a terminal; ``progress`` True/False forces it on/off.
@@ -299,4 +308,14 @@ def run(
     )
     for reason in result.excluded.values():
         err.write(f"not placed: {reason}\n")
+    for warning in result.warnings:
+        err.write(f"warning: {warning}\n")
+    if result.status == "failed":
+        # written anyway (never lose what was computed: the report and plot show
+        # what went wrong), but a script must not take it for a calibration
+        err.write(
+            f"selfcal: the calibration is unusable ({result.warnings[0]}); written to "
+            f"{out_dir} for inspection only, see {REPORT_FILE} status\n"
+        )
+        return 1
     return 1 if result.excluded else 0

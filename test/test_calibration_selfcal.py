@@ -18,6 +18,7 @@ from uav_camera_array.calibration.selfcal import (
     link_tracks,
     self_calibrate,
     similarity,
+    time_shift_symmetry,
 )
 from uav_camera_array.camera import Camera, Intrinsics, Pose
 from uav_camera_array.sim.detection_level import (
@@ -385,3 +386,32 @@ def test_the_sample_flights_confidently_wrong_figures_are_judged_failed():
     assert "final rms 0.678 px is 8.7 x the pair adjustment's 0.078 px" in warnings[0]
     assert any(w.startswith("cam2: clock rate +33000 ppm is beyond 5 x") for w in warnings)
     assert figures["rms_ratio_to_pair"] == pytest.approx(0.678 / 0.078)
+
+
+def test_a_flight_that_maps_onto_itself_in_time_is_told_from_two_uavs_on_different_paths():
+    t = np.arange(0.0, 20.0, 0.1)
+    circling = CircleTrajectory((10.0, -170.0, 55.0), 50.0, -13.0 / 50.0, phase=math.pi / 2)
+    landing = LinearTrajectory((0.0, -330.0, 31.5), (0.0, 18.0, -1.9))
+    shifts = np.arange(0.25, 1.01, 0.25)
+    ratio, _ = time_shift_symmetry(t, circling.position(t), np.zeros(t.size, int), shifts)
+    assert ratio < 1e-9  # a constant-speed circle is its own rotation shifted in time
+    both = np.vstack([circling.position(t), landing.position(t)])
+    seg = np.repeat([0, 1], t.size)
+    ratio, _ = time_shift_symmetry(np.tile(t, 2), both, seg, shifts)
+    assert ratio > 0.3  # no one rigid motion turns both paths into themselves
+
+
+def test_one_uav_on_a_constant_speed_circle_is_not_passed_as_a_good_calibration():
+    """Seen from the runway rig, 20 s of one constant-speed circle barely fixes the
+    clocks (a time shift is a rotation of the circle): the camera placed from it is
+    uncertain by metres, which the result must say."""
+    cams = runway_rig()
+    circling = CircleTrajectory((10.0, -170.0, 55.0), 50.0, -13.0 / 50.0, phase=math.pi / 2)
+    timing = [CameraTiming(20.0, 0.0), CameraTiming(20.0, 0.013), CameraTiming(20.0, 0.027)]
+    det = DetectorModel(sigma_px=0.1, p_miss=0.01, false_per_frame=0.05)
+    sim = simulate_detections(cams, [circling], 20.0, det, timing, seed=1)
+    res = self_calibrate(sim.frames, intr(cams), BaselineScale("cam0", "cam1", 24.0))
+    assert res.status == "suspect"
+    assert any(
+        "position uncertain to" in w and "of the 24 m scale length" in w for w in res.warnings
+    )

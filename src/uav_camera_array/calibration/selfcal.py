@@ -13,8 +13,13 @@ camera's intrinsics:
    candidate scored by the inliers of an essential matrix (RANSAC on normalised
    coordinates of the undistorted bearings, so distorted and fisheye lenses go
    the same way; paper 3.1: fundamental/essential matrix from epipolar inliers,
-   then SVD pose recovery with ``cv2.recoverPose``). The clock-rate error is the
-   slope of the best offset found in time windows of the flight.
+   then SVD pose recovery with ``cv2.recoverPose``). With several UAVs in view
+   every sighting pairs with each of them (ghost pairs); only sightings of
+   *corresponding* 2D tracks are fitted: hypotheses of one-to-one track
+   correspondence (among tracks overlapping in time), each seeded by a track pair
+   and extended by the pairs a joint fit takes in, scored by their inliers. The
+   clock-rate error is the slope of the best offset found in time windows of the
+   flight.
 3. **Registration** of every other camera by PnP RANSAC against the
    triangulated trajectory, again over a grid of clock offsets, rate from windows.
 4. **Bundle adjustment** over all poses, all trajectory points, every camera's
@@ -33,6 +38,14 @@ camera's intrinsics:
    the normal of the cameras' ground plane on the flight's side, x towards the
    second camera), or surveyed positions of >= 3 cameras (similarity fit, which
    also fixes the world frame).
+
+6. **Judgement** (:func:`judge`): an adjustment converges even from a wrong clock
+   lock or pairing, so the result gets a status (``ok``, ``suspect``, ``failed``)
+   and warnings that name the measured figure: final rms against the pair
+   stage's and ``ransac_px``, implausible clock rates, the share of sightings
+   that fit, camera position 1-sigma from the adjustment's covariance against
+   the scale length, and a flight that maps onto itself under a time shift
+   (one UAV on a constant-speed circle: offsets trade against poses).
 
 A camera that cannot be placed (no intrinsics, too few sightings shared with the
 placed cameras, sightings that fit no clock offset, a degenerate flight) is
@@ -1404,6 +1417,51 @@ def _solve_arrow(A: scipy.sparse.spmatrix, b: np.ndarray, n_cam: int) -> np.ndar
     return np.concatenate([dc, xg - XB @ dc])
 
 
+def _clock_sigmas(adj: _Adjustment, x: np.ndarray) -> dict[str, dict[str, float]]:
+    """1-sigma of each adjusted camera's clock offset (s) and position (m) at ``x``.
+
+    The camera block of the inverse Gauss-Newton matrix (Schur complement of the
+    trajectory block, as in :func:`_solve_arrow`) scaled by the residual variance
+    per pixel coordinate. A flight that hardly fixes a camera's clock (one smooth
+    arc: a shift in time slides the sightings along it and the poses absorb the
+    rest) fits at a tiny rms all the same; this is what shows it.
+    """
+    from scipy.linalg import solveh_banded
+
+    m = adj.cam.size
+    r, J = adj.evaluate(x)
+    _, w = adj._robust(r)
+    n_cam = adj.off_pts
+    if n_cam == 0 or m == 0:
+        return {}
+    A = (J.T @ (scipy.sparse.diags(w) @ J)).tocsr()
+    D = A[:n_cam, :n_cam].toarray()
+    B = A[n_cam:, :n_cam].toarray()
+    N = A[n_cam:, n_cam:].tocoo()
+    upper = N.row <= N.col
+    rr, cc, vv = N.row[upper], N.col[upper], N.data[upper]
+    u = int((cc - rr).max(initial=0))
+    ab = np.zeros((u + 1, N.shape[0]))
+    np.add.at(ab, (u + rr - cc, cc), vv)
+    try:
+        XB = solveh_banded(ab, B, check_finite=False)
+        cov = np.linalg.pinv(D - B.T @ XB, rcond=1e-12)
+    except (np.linalg.LinAlgError, ValueError):
+        return {}
+    var = float(np.sum(w[: 2 * m] * r[: 2 * m] ** 2) / max(2 * m - x.size, 1))
+    out: dict[str, dict[str, float]] = {}
+    for i, name in enumerate(adj.st.names):
+        entry: dict[str, float] = {}
+        if adj.st.free[i]:
+            k = adj.off_time + 2 * adj.free_idx[i]
+            entry["offset_s"] = math.sqrt(max(cov[k, k], 0.0) * var)
+        if adj.pose_free[i]:
+            k = adj.off_pose + 6 * adj.pose_idx[i] + 3
+            entry["position_m"] = math.sqrt(max(np.trace(cov[k : k + 3, k : k + 3]), 0.0) * var)
+        out[name] = entry
+    return out
+
+
 def _orthonormal(R: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(R)
     out = U @ Vt
@@ -1529,6 +1587,15 @@ def _group_frames(
     return per, (t0 if math.isfinite(t0) else 0.0)
 
 
+def _scale_length(scale: BaselineScale | SurveyScale) -> float:
+    """The length the scale input fixes: the baseline, or the survey's mean distance."""
+    if isinstance(scale, BaselineScale):
+        return float(scale.metres)
+    c = np.array([np.asarray(v, float) for v in scale.positions.values()])
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    return float(d[d > 0].mean()) if (d > 0).any() else float("nan")
+
+
 def _pair_length_guess(scale: BaselineScale | SurveyScale, a: str, b: str) -> float:
     if isinstance(scale, BaselineScale):
         return float(scale.metres)
@@ -1603,6 +1670,7 @@ def _adjust_rounds(
         rounds.append(info)
         adj.apply(x)
         inlier_err = adj.residuals_px(x)
+        info["sigma"] = _clock_sigmas(adj, x)
         bad = []
         for i, n in enumerate(st.names):
             if not drop or n == ref:
@@ -1822,6 +1890,7 @@ def self_calibrate(
         "initial_pair": [ref, partner],
         "n_trajectory_points": int(P_out.shape[0]),
         "n_segments": int(st.nodes.n_segments),
+        "scale_length_m": _scale_length(scale),
         "t0": t0,
     }
     for n in per:
@@ -1832,9 +1901,45 @@ def self_calibrate(
     )
     result.status, result.warnings, figures = judge(result, params)
     stats["quality"] = {"status": result.status, "warnings": result.warnings, **figures}
-    for w in result.warnings:
-        log.warning("selfcal %s: %s", result.status, w)
     return result
+
+
+def time_shift_symmetry(
+    T: np.ndarray, P: np.ndarray, seg: np.ndarray, shifts: np.ndarray
+) -> tuple[float, float]:
+    """How nearly the flight maps onto itself shifted in time: ``(best ratio, shift)``.
+
+    For each shift ``d`` one rigid motion ``M`` is fitted (Kabsch) to all pairs
+    ``(P(t), P(t + d))`` of every segment; the ratio is the fit's rms over the rms
+    distance the points moved. Near zero, the flight is self-congruent under that
+    shift (a constant-speed level circle, helix or straight line; several UAVs on
+    different paths are not): then a camera's clock offset trades exactly against
+    its pose (it sees ``P(t + d)`` from ``M^-1`` of its pose as it sees ``P(t)``),
+    and only the scale input picks one of the solutions, possibly the wrong one.
+    """
+    best, at = math.inf, float("nan")
+    for d in shifts:
+        src, dst = [], []
+        for k in np.unique(seg):
+            sel = seg == k
+            t, p = T[sel], P[sel]
+            q = (t + d) <= t[-1]
+            if q.sum() < 5:
+                continue
+            src.append(p[q])
+            dst.append(np.stack([np.interp(t[q] + d, t, p[:, j]) for j in range(3)], axis=1))
+        if not src:
+            continue
+        a, b = np.vstack(src), np.vstack(dst)
+        moved = float(np.sqrt(np.mean(np.sum((b - a) ** 2, axis=1))))
+        if moved <= 0:
+            continue
+        _, Q, Tr = similarity(a, b)  # rotation from the similarity; rigid: re-centre
+        Tr = b.mean(axis=0) - Q @ a.mean(axis=0)
+        rms = float(np.sqrt(np.mean(np.sum((a @ Q.T + Tr - b) ** 2, axis=1))))
+        if rms / moved < best:
+            best, at = rms / moved, float(d)
+    return best, at
 
 
 def judge(result: SelfCalResult, params: SelfCalParams) -> tuple[str, list[str], dict]:
@@ -1852,7 +1957,13 @@ def judge(result: SelfCalResult, params: SelfCalParams) -> tuple[str, list[str],
     - a clock-rate error (against the reference camera) above ``max_clock_rate``
       (two quartz clocks differ by ~1e-4):
       suspect; above five times that (a wrong lock absorbing geometry): failed;
-    - under half of a camera's tracked sightings fit (clutter or a wrong pose): suspect.
+    - under half of a camera's tracked sightings fit (clutter or a wrong pose): suspect;
+    - a camera's position 1-sigma (from the adjustment's covariance at the final rms,
+      :func:`_clock_sigmas`) above 0.5 % of the scale length (the baseline, or
+      the surveyed cameras' mean distance): suspect;
+    - the reconstructed flight maps onto itself under a time shift within
+      ``max_offset`` to 5 % of the distance moved (:func:`time_shift_symmetry`:
+      one UAV on a constant-speed circle): the clock offsets are ambiguous, suspect.
 
     ``status`` is ``ok``, ``suspect`` (usable with care; the warnings say why) or
     ``failed`` (clearly unusable).
@@ -1893,6 +2004,32 @@ def judge(result: SelfCalResult, params: SelfCalParams) -> tuple[str, list[str],
             suspect.append(
                 f"{name}: only {rep.n_inliers} of {rep.n_sightings} tracked sightings "
                 f"({100 * frac:.0f} %) fit within outlier_px {params.outlier_px:g} px"
+            )
+    if result.trajectory.shape[0] >= 10 and len(result.cameras) >= 2:
+        shifts = np.arange(0.25, max(params.max_offset, 0.25) + 1e-9, 0.25)
+        ratio, shift = time_shift_symmetry(
+            result.trajectory_times, result.trajectory, result.trajectory_segment, shifts
+        )
+        figures["time_shift_symmetry"] = ratio
+        if ratio < 0.05:
+            suspect.append(
+                f"the flight maps onto itself shifted by {shift:g} s to {100 * ratio:.2f} % of "
+                "the distance moved (one UAV on a constant-speed circle?): clock offsets trade "
+                "against camera poses, the result may be one of several exact fits; fly a "
+                "climbing, varying path or two UAVs on different paths"
+            )
+    length = float(result.stats.get("scale_length_m", float("nan")))
+    sigma = rounds[-1].get("sigma", {}) if rounds else {}
+    for name, sg in sigma.items():
+        sp = sg.get("position_m")
+        if sp is None or not length > 0:
+            continue
+        figures.setdefault("position_sigma_m", {})[name] = sp
+        if sp > 0.005 * length:
+            suspect.append(
+                f"{name}: position uncertain to {sp:.2f} m 1-sigma ({100 * sp / length:.1f} % "
+                f"of the {length:g} m scale length): the flight hardly fixes it or its clock "
+                "(fly a longer, climbing, varying path)"
             )
     status = "failed" if failed else ("suspect" if suspect else "ok")
     return status, failed + suspect, figures

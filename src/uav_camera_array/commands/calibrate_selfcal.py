@@ -236,7 +236,7 @@ def format_report(result: SelfCalResult) -> str:
     lines.append(f"reference clock: {result.reference}")
     lines.append(
         f"status: {result.status}"
-        + (f" ({len(result.warnings)} warnings)" if result.warnings else "")
+        + (f": {len(result.warnings)} warning(s) on stderr" if result.warnings else "")
     )
     for info in result.stats.get("adjustment_rounds", []):
         lines.append(

@@ -415,3 +415,20 @@ def test_one_uav_on_a_constant_speed_circle_is_not_passed_as_a_good_calibration(
     assert any(
         "position uncertain to" in w and "of the 24 m scale length" in w for w in res.warnings
     )
+
+
+def test_a_weak_pair_fit_is_blamed_on_the_pair_with_its_figures_not_on_the_flight():
+    from uav_camera_array.calibration.selfcal import _check_not_degenerate
+
+    # 149 bearings close to one plane, out of 399 sightings the pair had to offer
+    rng = np.random.default_rng(0)
+    b = np.c_[rng.uniform(-0.3, 0.3, (149, 2)), np.ones(149)]
+    b[:, 1] = 0.2 * b[:, 0] + rng.normal(0, 1e-4, 149)
+    with pytest.raises(SelfCalError) as exc:
+        _check_not_degenerate("cam0", "cam1", b, 399, "triangulate")
+    msg = str(exc.value)
+    assert msg.startswith("cam1: only 149 of 399 cam0 sightings triangulate with cam1, spanning")
+    assert "out of one plane through cam0 (need 1 %)" in msg and "degenerate" not in msg
+    # most of them on that plane: then it is the flight
+    with pytest.raises(SelfCalError, match=r"^degenerate flight: 149 of 160 cam0 sightings"):
+        _check_not_degenerate("cam0", "cam1", b, 160, "triangulate")

@@ -1888,6 +1888,7 @@ def self_calibrate(
         "adjustment_rounds": rounds,
         "reference": ref,
         "initial_pair": [ref, partner],
+        "pair_errors": pair_errors,  # partners tried before, and why they failed
         "n_trajectory_points": int(P_out.shape[0]),
         "n_segments": int(st.nodes.n_segments),
         "scale_length_m": _scale_length(scale),

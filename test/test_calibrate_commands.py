@@ -437,3 +437,33 @@ def test_selfcal_writes_a_failed_result_but_exits_1_naming_the_figure(
     err = capsys.readouterr().err.strip().splitlines()
     assert f"warning: {reason}" in err
     assert err[-1].startswith(f"selfcal: the calibration is unusable ({reason})")
+
+
+def test_selfcal_of_the_bundled_two_uav_flight_finds_the_true_clocks_and_baselines(tmp_path):
+    # The newcomer's case: the only flight data in the repository is the sample bag
+    # (two UAVs in view at once and a runway light). Its detections, from a replay,
+    # used to give clock offsets of -0.63 s / +0.47 s and baselines 5-7 m short, with
+    # status ok; the truth is offsets 0 and the calibration the bag was rendered with.
+    from uav_camera_array import pipeline
+    from uav_camera_array.commands import demo
+
+    bag, calib = demo.sample_bag()
+    pipeline.replay(bag, calib, tmp_path / "replay", write_bag=False, plots=False, progress=False)
+    _, truth = load_extrinsics(calib / "extrinsics.yaml")
+    names = list(truth)
+    d01 = float(np.linalg.norm(truth[names[0]].position - truth[names[1]].position))
+    rc = main(["calibrate", "selfcal", str(tmp_path / "replay" / "detections.csv"),
+               "--calib", str(calib), "--baseline", names[0], names[1], str(d01),
+               "-o", str(tmp_path / "out")])  # fmt: skip
+    assert rc == 0
+    report = json.loads((tmp_path / "out" / "selfcal_report.json").read_text())
+    assert report["status"] == "ok", report["warnings"]
+    for name, cam in report["cameras"].items():
+        assert abs(cam["clock_offset_s"]) < 0.005, (name, cam["clock_offset_s"])
+        assert abs(cam["clock_rate"]) < 2e-4, (name, cam["clock_rate"])
+    _, got = load_extrinsics(tmp_path / "out" / "extrinsics.yaml")
+    for a in names:
+        for b in names:
+            true_d = np.linalg.norm(truth[a].position - truth[b].position)
+            got_d = np.linalg.norm(got[a].position - got[b].position)
+            assert abs(got_d - true_d) < 0.01 * d01 + 0.05, (a, b, got_d, true_d)

@@ -103,7 +103,10 @@ def test_round_trip_through_plain_parameters():
     ("text", "needle"),
     [
         ("detector: [1, 2", "not valid YAML (line 1): expected ','"),
-        ("detector:\n  ros__parameters:\n\tthreshold: 3\n", "not valid YAML (line 3): found character"),
+        (
+            "detector:\n  ros__parameters:\n\tthreshold: 3\n",
+            "not valid YAML (line 3): found character",
+        ),
         ("- 1\n- 2\n", "expected a mapping of node names"),
         ("detector:\n  threshold: 3\n", "detector: expected a 'ros__parameters' mapping"),
     ],

@@ -273,6 +273,7 @@ def recall_and_false_alarms(rng: np.random.Generator, n_frames: int) -> None:
     )
     n_noise = max(n_frames // 2, 5)
     false = 0
+    det = SpotDetector()  # a stream of the other frame size: its own detector
     for _ in range(n_noise):
         false += len(det.detect(quantise(noise_frame(rng, SHAPE, BACKGROUND, NOISE))))
     print(

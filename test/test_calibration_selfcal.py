@@ -432,3 +432,18 @@ def test_a_weak_pair_fit_is_blamed_on_the_pair_with_its_figures_not_on_the_fligh
     # most of them on that plane: then it is the flight
     with pytest.raises(SelfCalError, match=r"^degenerate flight: 149 of 160 cam0 sightings"):
         _check_not_degenerate("cam0", "cam1", b, 160, "triangulate")
+
+
+def test_a_long_flight_keeps_every_piece_of_its_tracks_for_the_adjustment():
+    # Over a long flight the UAV's 2D tracks break into many pieces (misses, clutter).
+    # The initial pair's clock search samples a few hundred sightings; track pairs
+    # that sample never met used to be left out of the pair's triangulation, and
+    # with them about a third of every camera's sightings from the adjustment.
+    cams = small_rig()
+    res = self_calibrate(fly(cams, duration=130.0, seed=3), intr(cams), survey(cams))
+    assert res.status == "ok", res.warnings
+    for name, rep in res.reports.items():
+        assert rep.n_inliers > 0.95 * rep.n_sightings, (name, rep.n_inliers, rep.n_sightings)
+    truth = np.array([c.center for c in cams])
+    est = np.array([res.cameras[c.name].center for c in cams])
+    assert np.max(np.linalg.norm(est - truth, axis=1)) < 1e-3 * SPREAD_M

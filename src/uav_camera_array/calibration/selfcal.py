@@ -502,6 +502,7 @@ def _corresponding_fit(
     thr: float,
     params: SelfCalParams,
     iters: int,
+    extend: bool = False,
 ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Essential matrix of ``a`` and ``b`` at this clock, fitted to the sightings of
     corresponding 2D tracks only, and which tracks correspond.
@@ -518,6 +519,12 @@ def _corresponding_fit(
     sightings (a straight track alone fits a whole family of geometries, so a
     pair is judged by a joint fit, not against the seed's). The hypothesis with the
     most inliers wins.
+
+    With ``extend`` (the final fit of the pair), every other track pair over all of
+    ``a``'s sightings, not only those ``rows`` meet and not only the
+    ``_EXTENSIONS`` largest, then joins when at least half of its pairings fit the
+    winner's E (same one-to-one rule): a long flight whose UAV track breaks into
+    many pieces keeps all of them for the triangulation and the adjustment.
 
     Returns ``(E, inlier mask, allowed (Ka, Kb) bool, a-rows, a bearings,
     b bearings)`` over the rows of the winning track pairs (E None: no fit).
@@ -558,6 +565,28 @@ def _corresponding_fit(
         return None, np.zeros(0, bool), allowed, r[:0], ba[:0], bb[:0]
     _, E, sel, inl = best
     allowed[ka[sel], kb[sel]] = True
+    if extend:
+        # Over every sighting of a, not only ``rows`` (a sample): track pairs the
+        # sample never met, or beyond the _EXTENSIONS largest, join when at least
+        # half of their pairings fit E, one-to-one as above.
+        r2, kb2, ba2, bb2 = _pair_rows_tracks(
+            a, b, np.arange(a.t.size), delta, slope, params.max_gap
+        )
+        key2 = a.track[r2] * nb + kb2
+        pairs2, counts2 = np.unique(key2, return_counts=True)
+        acc = [int(i) * nb + int(j) for i, j in np.argwhere(allowed)]
+        for c in pairs2[np.argsort(-counts2, kind="stable")]:
+            if int(c) in acc:
+                continue
+            i, j = divmod(int(c), nb)
+            acc_a = np.array([p // nb for p in acc if p % nb == j], dtype=np.int64)
+            acc_b = np.array([p % nb for p in acc if p // nb == i], dtype=np.int64)
+            if _overlaps(span_a, i, acc_a) or _overlaps(span_b, j, acc_b):
+                continue
+            m = key2 == c
+            if np.mean(_epipolar_angle(E, ba2[m], bb2[m]) < thr) >= 0.5:
+                acc.append(int(c))
+                allowed[i, j] = True
     return E, inl, allowed, r[sel], ba[sel], bb[sel]
 
 
@@ -670,7 +699,7 @@ def initial_pair(
         )
     delta = _plateau_centre(grid, scores)
     E, inl, allowed, _, ba, _ = _corresponding_fit(
-        a, b, rows, delta, 0.0, params.coarse_px / f, params, 2000
+        a, b, rows, delta, 0.0, params.coarse_px / f, params, 2000, extend=True
     )
     _check_not_degenerate(a.name, b.name, ba, int(rows.size), "pair up")
     assert E is not None

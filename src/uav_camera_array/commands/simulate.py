@@ -18,7 +18,10 @@ from pathlib import Path
 import yaml
 
 from ..bagio import BagError
+from ..calibration.io import Rig
+from ..config import from_parameters
 from ..pipeline import default_config_paths
+from ..sim.calibration_inputs import CalibrationInputSettings, write_calibration_inputs
 from ..sim.record import simulate
 from ..sim.scenario import ScenarioError, load_scenario
 
@@ -63,6 +66,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--force", action="store_true", help="replace BAG if it is an existing bag folder"
     )
+    parser.add_argument(
+        "--calibration-inputs",
+        action="store_true",
+        help="also write BAG/calibration_inputs/: chessboard views per camera, a surveyed "
+        "control-point CSV, its pixels CSV and lamp images (through the true cameras, "
+        "also written there as calib_true/), for trying every calibrate step",
+    )
+    parser.add_argument(
+        "--survey-sigma", type=float, default=CalibrationInputSettings.survey_sigma, metavar="M",
+        help="with --calibration-inputs: 1-sigma survey error of the control points per "
+        "axis (default %(default)s m)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--pixel-sigma", type=float, default=CalibrationInputSettings.pixel_sigma, metavar="PX",
+        help="with --calibration-inputs: 1-sigma error of the listed control-point pixels "
+        "(default %(default)s px)",
+    )  # fmt: skip
     parser.set_defaults(func=run)
 
 
@@ -129,12 +149,28 @@ def write_replay_config(out: Path, mode: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Simulate; returns 0. Raises ScenarioError / BagError (one-line UserErrors)."""
+    """Simulate; returns 0.
+
+    Raises:
+        ScenarioError, BagError: a bad scenario or output (one-line UserErrors).
+        ConfigError: a negative --survey-sigma / --pixel-sigma (before anything is written).
+        CalibrationInputsError: a camera gets no chessboard view or too few control points.
+    """
     if args.duration is not None and not args.duration > 0:
         raise ScenarioError(
             f"--duration: expected a positive number of seconds, got {args.duration}"
         )
     scenario = load_scenario(resolve_scenario(args.scenario))
+    # checked before rendering the flight: a bad setting must not cost a whole bag
+    settings = (
+        from_parameters(
+            CalibrationInputSettings,
+            {"survey_sigma": args.survey_sigma, "pixel_sigma": args.pixel_sigma},
+            "simulate --calibration-inputs",
+        )
+        if args.calibration_inputs
+        else None
+    )
     out: Path = args.out
     if out.exists() and args.force:
         # only ever delete something that is recognisably a bag folder
@@ -151,6 +187,11 @@ def run(args: argparse.Namespace) -> int:
         png_level=args.png_level,
     )
     config_dir = write_replay_config(out, scenario.scene.mode)
+    inputs = None
+    if settings is not None:
+        seed = args.seed if args.seed is not None else scenario.seed
+        true_rig = Rig([c.camera for c in scenario.cameras])
+        inputs = write_calibration_inputs(out, true_rig, seed, settings)
     frames = sum(result.frames.values())
     print(
         f"simulated {scenario.name}: {result.duration:.1f} s, {len(result.frames)} cameras, "
@@ -165,4 +206,6 @@ def run(args: argparse.Namespace) -> int:
         f"replay it: uav-camera-array replay {out} --calib {out / 'calib'} "
         f"--config {config_dir} -o OUT"
     )
+    if inputs is not None:
+        print(f"calibration inputs: {inputs} (commands in {inputs / 'README.md'})")
     return 0

@@ -221,3 +221,40 @@ def test_same_seed_same_inputs(flight, tmp_path):
     a, b = flight[0] / "calibration_inputs", out / "calibration_inputs"
     for name in ("survey.csv", "pixels.csv", "board/cam1/view07.png"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_fisheye_board_views_calibrate_to_the_true_lens(tmp_path):
+    # OpenCV's fisheye calibration diverges on boards far off axis; the generated
+    # views stay within 50 degrees, where it recovers the lens (the shipped
+    # fisheye_array_3uav's: 1280x720, 200 degrees)
+    fisheye = {
+        "name": "fisheye", "duration": 0.1, "seed": 3, "scene": {"mode": "nir"},
+        "cameras": [
+            {"name": f"fe{k}", "model": "equidistant", "resolution": [1280, 720],
+             "fov_deg": 200.0, "distortion": [0.02, -0.005, 0.001, 0.0], "rate": 10.0,
+             "position": [20.0 * k, 0.0, 1.0], "look_at": [20.0 * k, 0.0, 100.0],
+             "up": [0.0, 1.0, 0.0]}
+            for k in range(1)
+        ],
+        "uavs": [{"id": 1, "circle": {"center": [10, 0, 40], "radius": 10, "speed": 5}}],
+    }  # fmt: skip
+    scenario = tmp_path / "fisheye.yaml"
+    scenario.write_text(yaml.safe_dump(fisheye))
+    out = tmp_path / "flight"
+    assert main(["simulate", str(scenario), "-o", str(out), "--calibration-inputs"]) == 0
+    inputs = out / "calibration_inputs"
+    args = ["calibrate", "intrinsics", str(inputs / "board" / "fe0"), "--camera", "fe0",
+            "--cols", "9", "--rows", "6", "--square", "0.04", "--model", "equidistant",
+            "-o", str(tmp_path / "calib")]  # fmt: skip
+    assert main(args) == 0
+    got = load_intrinsics(tmp_path / "calib", ["fe0"])[0]["fe0"]
+    true = load_scenario(scenario).cameras[0].intrinsics
+    assert got.fx == pytest.approx(true.fx, rel=5e-3) and got.fy == pytest.approx(true.fy, rel=5e-3)
+    # every listed lamp lies where the board views calibrated the lens
+    sightings = read_sightings(inputs / "pixels.csv")
+    control = read_control_points(inputs / "survey_true.csv")
+    for spec in load_scenario(scenario).cameras:
+        s = sightings[spec.name]
+        X = spec.camera.world_to_camera(control.xyz[[control.names.index(n) for n in s.names]])
+        off_axis = np.degrees(np.arccos(X[:, 2] / np.linalg.norm(X, axis=1)))
+        assert len(s.names) >= 6 and off_axis.max() <= 60.0

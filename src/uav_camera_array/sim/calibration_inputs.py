@@ -22,6 +22,9 @@ corners are sub-pixel exact, plus Gaussian sensor noise), the board tilted up to
 rays spread over each camera's image (on the ground where the ray meets it,
 otherwise on masts or held by a UAV hovering at surveyed spots), preferring points
 several cameras see, and kept apart in every image so spots never merge.
+Fisheye cameras get half-size boards within 50 degrees of the axis and lamps within
+60 degrees: OpenCV's fisheye calibration diverges on boards farther out, and the
+distortion it fits there does not extend to the horizon.
 
 Errors: :class:`CalibrationInputsError` for bad settings; ``OSError`` for
 unwritable files.
@@ -46,7 +49,18 @@ from ..errors import UserError
 from .render import spot_window
 
 FOLDER = "calibration_inputs"
+_GREY = 110.0  # DN of the background behind the board
 _SS = 2  # supersampling per axis of the board renders: anti-aliased, sub-pixel corners
+# OpenCV's fisheye calibration starts from per-view homographies on the undistorted
+# plane and diverges on large boards far off axis (tried: 60-70 degrees, 30-55 % of
+# the width fail; 50 degrees at half the size recovers f to 0.1 %): fisheye views
+# keep every corner this close to the axis, at this share of board_fill.
+_FISHEYE_MAX_DEG = 50.0
+_FISHEYE_FILL = 0.5
+# A distortion fitted to boards within 50 degrees does not extrapolate to the
+# horizon of a 200-degree lens, so fisheye cameras see control points only this
+# close to their axis: where their calibration holds.
+_FISHEYE_LAMP_DEG = 60.0
 _CELLS = (4, 3)  # image cells (across, down) that board views and control points cover
 
 
@@ -164,6 +178,7 @@ def board_poses(
         if not np.all(np.isfinite(b)):
             continue
         fill = rng.uniform(*settings.board_fill)
+        fill *= _FISHEYE_FILL if cam.intrinsics.is_fisheye else 1.0
         rng_m = width_m * cam.intrinsics.fx / (fill * w)
         tilt_axis = rng.normal(size=2)
         tilt = np.radians(rng.uniform(10.0, 45.0)) * tilt_axis / np.linalg.norm(tilt_axis)
@@ -171,9 +186,15 @@ def board_poses(
         R_roll = cv2.Rodrigues(np.array([0.0, 0.0, np.radians(rng.uniform(-20.0, 20.0))]))[0]
         R = _rotation_to(b) @ R_tilt @ R_roll
         t = rng_m * b - R @ centre
-        uv = optical.project_camera(corners @ R.T + t)
-        if np.all(np.isfinite(uv)) and np.all(optical.in_image(uv, margin=10.0)):
-            poses.append((R, t))
+        Xc = corners @ R.T + t
+        uv = optical.project_camera(Xc)
+        if not (np.all(np.isfinite(uv)) and np.all(optical.in_image(uv, margin=10.0))):
+            continue
+        if cam.intrinsics.is_fisheye and np.any(
+            Xc[:, 2] < math.cos(math.radians(_FISHEYE_MAX_DEG)) * np.linalg.norm(Xc, axis=1)
+        ):
+            continue
+        poses.append((R, t))
     return poses
 
 
@@ -181,24 +202,52 @@ def render_board(rays: np.ndarray, R: np.ndarray, t: np.ndarray, board: BoardSpe
     """The chessboard (black/white squares inside a one-square white margin, on a
     grey background) at pose ``(R, t)`` seen along ``rays`` (from :func:`_pixel_rays`):
     float image, DN, averaged over the supersamples."""
-    n = R[:, 2].astype(np.float32)
-    d = rays @ n
+    # a ray d meets the board plane at lam = (n . t) / (n . d); its board coordinates
+    # are R^T (lam d - t), so three dot products per ray give all of it
+    Rf = R.astype(np.float32)
+    proj = rays @ Rf  # (.., 3): d . x_board, d . y_board, d . n
+    tb = (R.T @ t).astype(np.float32)
     with np.errstate(invalid="ignore", divide="ignore"):
-        lam = np.float32(n @ t) / d
-        # board coordinates of the ray's hit: R^T (lam d - t)
-        hit = lam[..., None] * rays - t.astype(np.float32)
-        bx = hit @ R[:, 0].astype(np.float32)
-        by = hit @ R[:, 1].astype(np.float32)
+        lam = tb[2] / proj[..., 2]
+        bx = lam * proj[..., 0] - tb[0]
+        by = lam * proj[..., 1] - tb[1]
     i = np.floor(bx / board.square) + 1  # squares 0..cols around the inner corners
     j = np.floor(by / board.square) + 1
     on = (i >= 0) & (i <= board.cols) & (j >= 0) & (j <= board.rows)
     margin = (i >= -1) & (i <= board.cols + 1) & (j >= -1) & (j <= board.rows + 1)
-    val = np.full(bx.shape, 110.0, dtype=np.float32)
+    val = np.full(bx.shape, _GREY, dtype=np.float32)
     val[margin] = 235.0
     val[on & ((i + j) % 2 == 0)] = 20.0
-    val[~(lam > 0)] = 110.0
+    val[~(lam > 0)] = _GREY
     hh, ww = val.shape
     return val.reshape(hh // _SS, _SS, ww // _SS, _SS).mean(axis=(1, 3))
+
+
+def _board_box(
+    cam: Camera, R: np.ndarray, t: np.ndarray, board: BoardSpec
+) -> tuple[int, int, int, int]:
+    """Pixel bounds ``(x0, y0, x1, y1)`` (exclusive ends, cut to the image) of the
+    board with its margin: its outline, densely sampled so a distorted edge's bulge
+    is inside, projected, plus 3 px."""
+    s = board.square
+    lo, hx, hy = -2 * s, (board.cols + 1) * s, (board.rows + 1) * s
+    k = np.linspace(0.0, 1.0, 41)
+    edges = np.concatenate(
+        [
+            np.c_[lo + (hx - lo) * k, np.full_like(k, lo)],
+            np.c_[lo + (hx - lo) * k, np.full_like(k, hy)],
+            np.c_[np.full_like(k, lo), lo + (hy - lo) * k],
+            np.c_[np.full_like(k, hx), lo + (hy - lo) * k],
+        ]
+    )
+    Xc = np.c_[edges, np.zeros(len(edges))] @ R.T + t
+    uv = _optical(cam).project_camera(Xc)
+    w, h = cam.intrinsics.width, cam.intrinsics.height
+    if not np.all(np.isfinite(uv)):
+        return 0, 0, w, h
+    x0, y0 = np.floor(uv.min(axis=0)).astype(int) - 3
+    x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 4
+    return max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
 
 
 def board_views(
@@ -211,8 +260,14 @@ def board_views(
     """
     rays = _pixel_rays(cam)
     out = []
+    h, w = cam.intrinsics.height, cam.intrinsics.width
     for R, t in board_poses(cam, settings, rng):
-        img = render_board(rays, R, t, settings.board)
+        # only the board's box is ray-cast; the rest of the frame is background
+        x0, y0, x1, y1 = _board_box(cam, R, t, settings.board)
+        img = np.full((h, w), _GREY, dtype=np.float32)
+        img[y0:y1, x0:x1] = render_board(
+            rays[y0 * _SS : y1 * _SS, x0 * _SS : x1 * _SS], R, t, settings.board
+        )
         if settings.image_noise:
             img = img + settings.image_noise * rng.standard_normal(img.shape, dtype=np.float32)
         out.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
@@ -241,7 +296,10 @@ def _visible(cams: list[Camera], X: np.ndarray, settings: CalibrationInputSettin
     for c, cam in enumerate(cams):
         Xc = cam.world_to_camera(X)
         rng_m = np.linalg.norm(Xc, axis=1)
-        front = (Xc[:, 2] > 0) if not cam.intrinsics.is_fisheye else np.ones(len(X), bool)
+        if cam.intrinsics.is_fisheye:
+            front = Xc[:, 2] > math.cos(math.radians(_FISHEYE_LAMP_DEG)) * rng_m
+        else:
+            front = Xc[:, 2] > 0
         with np.errstate(invalid="ignore"):
             p = cam.project(X)
         ok = np.all(np.isfinite(p), axis=1) & front

@@ -467,3 +467,62 @@ def test_selfcal_of_the_bundled_two_uav_flight_finds_the_true_clocks_and_baselin
             true_d = np.linalg.norm(truth[a].position - truth[b].position)
             got_d = np.linalg.norm(got[a].position - got[b].position)
             assert abs(got_d - true_d) < 0.01 * d01 + 0.05, (a, b, got_d, true_d)
+
+
+# ------------------------------------------- -o is a whole calib/ folder; --calib is kept
+
+
+def test_selfcal_output_folder_is_a_calib_folder_that_check_accepts(tmp_path, capsys):
+    cams, calib = write_flight(tmp_path)
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    out_dir = tmp_path / "out"
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "cam1", str(d), "-o", str(out_dir)])  # fmt: skip
+    assert rc == 0
+    for c in cams:  # the intrinsics the poses were fitted with, as given
+        assert (out_dir / f"{c.name}.yaml").read_bytes() == (calib / f"{c.name}.yaml").read_bytes()
+    capsys.readouterr()
+    assert main(["calibrate", "check", str(out_dir)]) == 0, capsys.readouterr().err
+
+
+def test_selfcal_without_o_refuses_to_overwrite_the_calib_folders_extrinsics(tmp_path, capsys):
+    _, calib = write_flight(tmp_path, duration=6.0)
+    existing = calib / "extrinsics.yaml"
+    existing.write_text("frame_id: map\ncameras: {}\n")
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "cam1", "10"])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{existing}: exists; give -o DIR" in err[0]
+    assert existing.read_text() == "frame_id: map\ncameras: {}\n"
+
+
+def test_extrinsics_output_folder_is_a_calib_folder_that_check_accepts(tmp_path, capsys):
+    cams, control = runway_cameras(), runway_points()
+    calib = write_survey(tmp_path, cams, control)
+    out_dir = tmp_path / "out"
+    rc = main(["calibrate", "extrinsics", "--points", str(tmp_path / "points.csv"),
+               "--pixels", str(tmp_path / "pixels.csv"), "--calib", str(calib), "-o", str(out_dir)])  # fmt: skip
+    assert rc == 0
+    for name in cams:
+        assert (out_dir / f"{name}.yaml").read_bytes() == (calib / f"{name}.yaml").read_bytes()
+    capsys.readouterr()
+    assert main(["calibrate", "check", str(out_dir)]) == 0, capsys.readouterr().err
+
+
+def test_extrinsics_without_o_overwrites_the_calib_folders_extrinsics_only_with_force(
+    tmp_path, capsys
+):
+    cams, control = runway_cameras(), runway_points()
+    calib = write_survey(tmp_path, cams, control)
+    existing = calib / "extrinsics.yaml"
+    existing.write_text("frame_id: map\ncameras: {}\n")
+    argv = ["calibrate", "extrinsics", "--points", str(tmp_path / "points.csv"),
+            "--pixels", str(tmp_path / "pixels.csv"), "--calib", str(calib)]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{existing}: exists; give -o DIR" in err[0]
+    assert existing.read_text() == "frame_id: map\ncameras: {}\n"
+    assert main([*argv, "--force"]) == 0
+    _, poses = load_extrinsics(existing)
+    assert set(poses) == set(cams)

@@ -13,8 +13,10 @@ Cameras that cannot be placed are named with the reason, and the others written.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TextIO
 
@@ -31,7 +33,13 @@ from ..calibration.extrinsics import (
     read_control_points,
     read_sightings,
 )
-from ..calibration.io import EXTRINSICS_FILE, load_extrinsics, save_extrinsics
+from ..calibration.io import (
+    EXTRINSICS_FILE,
+    CalibrationError,
+    load_extrinsics,
+    save_camera_info,
+    save_extrinsics,
+)
 from ..calibration.report import load_intrinsics, write_json
 from ..camera import Camera, Intrinsics, Pose
 
@@ -99,7 +107,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="output folder (default --calib)",
+        help="output folder: extrinsics.yaml and each placed camera's <camera>.yaml, a "
+        "complete calib/ folder (default --calib, which must not hold an extrinsics.yaml "
+        "yet unless --force)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="without -o: overwrite --calib's existing extrinsics.yaml",
     )
     parser.add_argument("--frame-id", default="map", help="world frame of the control points")
     parser.set_defaults(func=run)
@@ -126,6 +141,59 @@ def calibrated_cameras(calib: Path) -> list[str]:
     if not names:
         raise ExtrinsicsError(f"{calib}: no camera_info files (<camera>.yaml)")
     return names
+
+
+def output_folder(
+    calib: Path, out: Path | None, force: bool, error: type[Exception] = ExtrinsicsError
+) -> Path:
+    """Where a calibration command writes: ``out``, or ``calib`` when none is given.
+
+    Writing into ``calib`` by default would silently replace the calibration the
+    folder holds, so that needs ``-o`` naming it or ``--force``.
+
+    Raises:
+        error: no ``-o``, no ``force``, and ``calib`` already has an extrinsics.yaml.
+    """
+    if out is not None:
+        return out
+    existing = calib / EXTRINSICS_FILE
+    if existing.exists() and not force:
+        raise error(
+            f"{existing}: exists; give -o DIR for the new calibration "
+            "(-o with this folder, or --force, to overwrite it)"
+        )
+    return calib
+
+
+def write_intrinsics(
+    calib: Path, out_dir: Path, names: Iterable[str], refined: Mapping[str, Intrinsics] | None
+) -> list[Path]:
+    """Make ``out_dir`` a complete calib/ folder: ``<camera>.yaml`` of each named camera.
+
+    ``refined`` intrinsics are written (also into ``calib`` itself); otherwise, when
+    ``out_dir`` is another folder, ``calib``'s files are copied byte for byte (what
+    was calibrated with is what goes with the poses). Returns the files written.
+
+    Raises:
+        CalibrationError: a file that cannot be read or written.
+    """
+    written = []
+    same = out_dir.resolve() == calib.resolve()
+    for name in names:
+        dst = out_dir / f"{name}.yaml"
+        if refined is not None:
+            save_camera_info(dst, refined[name])
+        elif not same:
+            src = calib / f"{name}.yaml"
+            try:
+                out_dir.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src, dst)
+            except OSError as exc:
+                raise CalibrationError(f"{dst}: cannot copy {src}: {exc.strerror or exc}") from exc
+        else:
+            continue
+        written.append(dst)
+    return written
 
 
 def _parse_images(items: list[str]) -> dict[str, Path]:
@@ -305,6 +373,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
     out = out if out is not None else sys.stdout
     err = err if err is not None else sys.stderr
     t0 = time.perf_counter()
+    out_dir = output_folder(args.calib, args.out, getattr(args, "force", False))
     control = read_control_points(args.points)
     initial = load_extrinsics(args.initial)[1] if args.initial is not None else None
     order = [n.strip() for n in args.order.split(",") if n.strip()] if args.order else None
@@ -332,8 +401,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
         intrinsics, control, {n: s for n, s in sightings.items() if n not in failed}, initial
     )
     result.failed = {**failed, **result.failed}
-    out_dir = args.out if args.out is not None else args.calib
     save_extrinsics(out_dir / EXTRINSICS_FILE, result.poses, args.frame_id)
+    infos = write_intrinsics(args.calib, out_dir, result.poses, None)
     inputs = {
         "points": str(args.points),
         "pixels": str(args.pixels) if args.pixels else None,
@@ -346,7 +415,11 @@ def run(args: argparse.Namespace, out: TextIO | None = None, err: TextIO | None 
         report_document(result, control, inputs, time.perf_counter() - t0),
     )
     out.write(format_report(result) + "\n")
-    out.write(f"\nwrote {out_dir / EXTRINSICS_FILE} and {out_dir / REPORT_FILE}\n")
+    out.write(
+        f"\nwrote {out_dir / EXTRINSICS_FILE}, {out_dir / REPORT_FILE}"
+        + "".join(f", {p}" for p in infos)
+        + "\n"
+    )
     for reason in result.failed.values():
         err.write(f"not placed: {reason}\n")
     return 1 if result.failed else 0

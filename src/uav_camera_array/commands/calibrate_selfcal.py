@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from ..calibration.extrinsics import read_control_points
-from ..calibration.io import EXTRINSICS_FILE, save_camera_info, save_extrinsics
+from ..calibration.io import EXTRINSICS_FILE, save_extrinsics
 from ..calibration.report import load_intrinsics, plot_rig_and_flight, write_json
 from ..calibration.selfcal import (
     BaselineScale,
@@ -48,6 +48,7 @@ from ..config import (
 )
 from ..csvio import read_detections
 from ..progress import StageProgress
+from .calibrate_extrinsics import output_folder, write_intrinsics
 
 REPORT_FILE = "selfcal_report.json"
 PLOT_FILE = "selfcal.png"
@@ -91,7 +92,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         metavar="DIR",
-        help="output folder (default --calib)",
+        help="output folder: extrinsics.yaml and each placed camera's <camera>.yaml, a "
+        "complete calib/ folder (default --calib, which must not hold an extrinsics.yaml "
+        "yet unless --force)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="without -o: overwrite --calib's existing extrinsics.yaml",
     )
     parser.add_argument(
         "--refine-intrinsics",
@@ -266,6 +274,7 @@ def run(
     out = out if out is not None else sys.stdout
     err = err if err is not None else sys.stderr
     t0 = time.perf_counter()
+    out_dir = output_folder(args.calib, args.out, getattr(args, "force", False), SelfCalError)
     params = build_params(args)
     scale = parse_scale(args)
     with StageProgress("selfcal", stream=err, force=bool(progress)) as bar:
@@ -282,13 +291,13 @@ def run(
         result = self_calibrate(
             frames, intrinsics, scale, params, excluded=missing, progress=report
         )
-    out_dir = args.out if args.out is not None else args.calib
     save_extrinsics(
         out_dir / EXTRINSICS_FILE, {n: c.pose for n, c in result.cameras.items()}, args.frame_id
     )
-    if params.refine_intrinsics:
-        for cam in result.cameras.values():
-            save_camera_info(out_dir / f"{cam.name}.yaml", cam.intrinsics)
+    refined = {n: c.intrinsics for n, c in result.cameras.items()}
+    infos = write_intrinsics(
+        args.calib, out_dir, result.cameras, refined if params.refine_intrinsics else None
+    )
     inputs = {
         "detections": str(args.detections),
         "calib": str(args.calib),
@@ -304,7 +313,9 @@ def run(
     )  # fmt: skip
     out.write(format_report(result) + "\n")
     out.write(
-        f"wrote {out_dir / EXTRINSICS_FILE}, {out_dir / REPORT_FILE}, {out_dir / PLOT_FILE}\n"
+        f"wrote {out_dir / EXTRINSICS_FILE}, {out_dir / REPORT_FILE}, {out_dir / PLOT_FILE}"
+        + "".join(f", {p}" for p in infos)
+        + "\n"
     )
     for reason in result.excluded.values():
         err.write(f"not placed: {reason}\n")

@@ -162,8 +162,9 @@ def test_selfcal_names_a_camera_without_intrinsics_and_writes_the_rest(tmp_path,
     rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
                "--survey", str(survey)])  # fmt: skip
     assert rc == 1
-    _, poses = load_extrinsics(calib / "extrinsics.yaml")
+    frame, poses = load_extrinsics(calib / "extrinsics.yaml")
     assert set(poses) == {"cam0", "cam1", "cam2"}
+    assert frame == "map"  # the survey's positions are in the world frame
     assert "not placed: sky: no intrinsics file" in capsys.readouterr().err
 
 
@@ -526,3 +527,33 @@ def test_extrinsics_without_o_overwrites_the_calib_folders_extrinsics_only_with_
     assert main([*argv, "--force"]) == 0
     _, poses = load_extrinsics(existing)
     assert set(poses) == set(cams)
+
+
+# ------------------------------------- a baseline's local frame is not called map
+
+
+def test_selfcal_with_a_baseline_names_its_local_frame_and_says_it_is_not_map(tmp_path, capsys):
+    cams, calib = write_flight(tmp_path, duration=8.0)
+    d = float(np.linalg.norm(cams[0].center - cams[1].center))
+    out_dir = tmp_path / "out"
+    rc = main(["calibrate", "selfcal", str(tmp_path / "detections.csv"), "--calib", str(calib),
+               "--baseline", "cam0", "cam1", str(d), "-o", str(out_dir)])  # fmt: skip
+    assert rc == 0
+    frame, _ = load_extrinsics(out_dir / "extrinsics.yaml")
+    assert frame == "selfcal_cam0"
+    note = [line for line in capsys.readouterr().out.splitlines() if "local frame" in line]
+    assert len(note) == 1
+    assert "frame_id selfcal_cam0" in note[0] and "--survey of >= 3 camera positions" in note[0]
+
+
+def test_selfcal_frame_id_option_overrides_the_default_of_either_scale():
+    from uav_camera_array.cli import build_parser
+    from uav_camera_array.commands.calibrate_selfcal import frame_id
+
+    base = ["calibrate", "selfcal", "d.csv", "--calib", "c"]
+    parse = build_parser().parse_args
+    assert frame_id(parse([*base, "--baseline", "cam1", "cam2", "5"])) == "selfcal_cam1"
+    assert frame_id(parse([*base, "--survey", "s.csv"])) == "map"
+    assert (
+        frame_id(parse([*base, "--baseline", "cam1", "cam2", "5", "--frame-id", "site"])) == "site"
+    )

@@ -3,8 +3,10 @@
 Thin action over :mod:`uav_camera_array.calibration.selfcal` (fisheye anti-UAV
 paper 3.1): reads a flight's detections CSV and the cameras' intrinsics
 (``DIR/<camera>.yaml``), self-calibrates the array, and writes
-``OUT/extrinsics.yaml`` (the cameras that could be placed), with
-``--refine-intrinsics`` the refined ``OUT/<camera>.yaml``, plus
+``OUT/extrinsics.yaml`` (the cameras that could be placed; ``frame_id: map`` with
+``--survey``, ``selfcal_<CAM_A>`` with ``--baseline``, whose frame is local), each
+placed camera's ``OUT/<camera>.yaml`` (the given intrinsics, or with
+``--refine-intrinsics`` the refined ones), plus
 ``OUT/selfcal_report.json`` and ``OUT/selfcal.png`` (top and front view of the
 cameras and the reconstructed flight). Prints per camera the sightings, inliers,
 residual rms and clock; cameras that could not be placed are named with the
@@ -77,8 +79,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--baseline",
         nargs=3,
         metavar=("CAM_A", "CAM_B", "METRES"),
-        help="measured distance between two cameras' optical centres (sets the scale; "
-        "origin at CAM_A, z up the cameras' ground plane, x towards CAM_B)",
+        help="measured distance between two cameras' optical centres (sets the scale); "
+        "the poses are then in a local frame selfcal_<CAM_A>, not map: origin at CAM_A, "
+        "z up the cameras' ground plane, x towards CAM_B",
     )
     scale.add_argument(
         "--survey",
@@ -115,7 +118,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"ROS 2 parameter file or folder (e.g. config/) with a '{NODE}' section; its "
         "shared '/**' names that selfcal does not use are ignored (repeatable)",
     )  # fmt: skip
-    parser.add_argument("--frame-id", default="map", help="world frame name written")
+    parser.add_argument(
+        "--frame-id",
+        default=None,
+        help="frame_id written to extrinsics.yaml (default: map with --survey; with "
+        "--baseline selfcal_<CAM_A>, the local frame it defines, which is not map)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -191,6 +199,28 @@ def parse_scale(args: argparse.Namespace) -> BaselineScale | SurveyScale:
         return BaselineScale(a, b, metres)
     pts = read_control_points(args.survey)
     return SurveyScale({n: pts.xyz[i] for i, n in enumerate(pts.names)})
+
+
+def frame_id(args: argparse.Namespace) -> str:
+    """The frame_id to write: ``--frame-id``, else ``map`` for a survey (its
+    positions are in the world frame) and ``selfcal_<CAM_A>`` for a baseline,
+    whose frame is the local one it defines: calling it ``map`` would let a replay
+    compare it with map-frame truth and silently score nonsense."""
+    if args.frame_id is not None:
+        return args.frame_id
+    return f"selfcal_{args.baseline[0]}" if args.baseline is not None else "map"
+
+
+def local_frame_note(args: argparse.Namespace, frame: str) -> str | None:
+    """The one line telling a ``--baseline`` user what frame the poses are in."""
+    if args.baseline is None:
+        return None
+    a, b, _ = args.baseline
+    return (
+        f"poses in a local frame (origin {a}, x towards {b}, z up the cameras' ground plane), "
+        f"frame_id {frame}: not the world frame map, which --survey of >= 3 camera "
+        "positions in map gives"
+    )
 
 
 def report_document(
@@ -291,8 +321,9 @@ def run(
         result = self_calibrate(
             frames, intrinsics, scale, params, excluded=missing, progress=report
         )
+    frame_name = frame_id(args)
     save_extrinsics(
-        out_dir / EXTRINSICS_FILE, {n: c.pose for n, c in result.cameras.items()}, args.frame_id
+        out_dir / EXTRINSICS_FILE, {n: c.pose for n, c in result.cameras.items()}, frame_name
     )
     refined = {n: c.intrinsics for n, c in result.cameras.items()}
     infos = write_intrinsics(
@@ -303,6 +334,7 @@ def run(
         "calib": str(args.calib),
         "baseline": args.baseline,
         "survey": str(args.survey) if args.survey else None,
+        "frame_id": frame_name,
     }
     write_json(
         out_dir / REPORT_FILE, report_document(result, params, inputs, time.perf_counter() - t0)
@@ -317,6 +349,9 @@ def run(
         + "".join(f", {p}" for p in infos)
         + "\n"
     )
+    note = local_frame_note(args, frame_name)
+    if note is not None:
+        out.write(note + "\n")
     for reason in result.excluded.values():
         err.write(f"not placed: {reason}\n")
     for warning in result.warnings:

@@ -121,3 +121,16 @@ def test_bad_parameter_files_name_the_file(tmp_path, text, needle):
 def test_missing_file_is_named(tmp_path):
     with pytest.raises(ConfigError, match="nope.yaml: no such parameter file"):
         config.load_parameters([tmp_path / "nope.yaml"], "detector")
+
+
+def test_a_bad_value_is_located_in_the_file_that_set_it(tmp_path):
+    shared = write(tmp_path, "a.yaml", "/**:\n  ros__parameters:\n    window: 3\n")
+    own = write(tmp_path, "b.yaml", "detector:\n  ros__parameters:\n    gate: {distance: -1.0}\n")
+    paths = [shared, own]
+    assert config.parameter_origin(paths, "detector", "window") == shared
+    assert config.parameter_origin(paths, "detector", "gate.distance") == own
+    assert config.parameter_origin(paths, "detector", "nothing") is None
+    with pytest.raises(ConfigError) as err:
+        from_parameters(Example, config.load_parameters(paths, "detector"), "detector")
+    located = config.located(err.value, paths, "detector")
+    assert str(located).startswith(f"{own}: detector: gate.distance")

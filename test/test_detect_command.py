@@ -201,11 +201,18 @@ def test_config_file_and_method_override(folder, tmp_path):
         (["{tmp}/junk.bin"], "cannot be opened as a video"),
         (["{folder}", "--fps", "0"], "--fps"),
         (["{folder}", "--config", "{tmp}/missing.yaml"], "missing.yaml"),
+        (
+            ["{folder}", "--config", "{tmp}/typo.yaml"],
+            "typo.yaml: detector: unknown parameter methd",
+        ),
+        (["{folder}", "--config", "{tmp}/value.yaml"], "value.yaml: detector: roi_margin"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args, words, folder, tmp_path, capsys):
     (tmp_path / "empty_dir").mkdir()
     (tmp_path / "junk.bin").write_bytes(b"\x00" * 100)
+    (tmp_path / "typo.yaml").write_text('detector:\n  ros__parameters:\n    methd: "vibe"\n')
+    (tmp_path / "value.yaml").write_text("detector:\n  ros__parameters:\n    roi_margin: abc\n")
     args = [a.format(tmp=tmp_path, folder=folder) for a in args]
     assert main(["detect", *args, "-o", str(tmp_path / "x.csv"), "--camera", "cam0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

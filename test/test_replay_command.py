@@ -262,3 +262,32 @@ def test_an_input_lying_where_the_replay_writes_is_refused(flight, tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith(f"uav-camera-array: {out}: ") and str(out / "bag") in err
     assert _listing(out / "bag") == before
+
+
+def test_a_misspelt_parameter_in_a_node_section_is_refused_naming_the_file(
+    flight, tmp_path, capsys
+):
+    # CONTRACTS: bad input is a one-line refusal. A typo in the tracker's own section
+    # used to be a warning with the default value quietly used (exit 0).
+    bag, calib = flight
+    argv = ["replay", str(bag), "--calib", str(calib), "--no-bag", "--no-plots"]
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("tracker:\n  ros__parameters:\n    max_sped: 30.0\n")
+    assert main([*argv, "-o", str(tmp_path / "a"), "--config", str(typo)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"uav-camera-array: {typo}: tracker:")
+    assert "max_sped" in err[0]
+    # A bad value names the file that set it, of several given.
+    good = tmp_path / "good.yaml"
+    good.write_text("tracker:\n  ros__parameters:\n    max_coast_time: 1.0\n")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tracker:\n  ros__parameters:\n    max_speed: fast\n")
+    assert (
+        main([*argv, "-o", str(tmp_path / "b"), "--config", str(bad), "--config", str(good)]) == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{bad}: tracker: max_speed: expected a number" in err[0]
+    # Names under /** that no replayed node declares are other nodes' (capture's): kept.
+    shared = tmp_path / "shared.yaml"
+    shared.write_text("/**:\n  ros__parameters:\n    sources: [sim]\n")
+    assert main([*argv, "-o", str(tmp_path / "c"), "--config", str(shared)]) == 0

@@ -25,7 +25,15 @@ from .errors import UserError
 
 
 class ConfigError(UserError, ValueError):
-    """A parameter file or value is unusable; the message names the file and parameter."""
+    """A parameter file or value is unusable; the message names the file and parameter.
+
+    ``parameter``: the dotted name of the offending parameter, when there is one
+    (:func:`located` then finds the file that set it).
+    """
+
+    def __init__(self, message: str, parameter: str | None = None) -> None:
+        super().__init__(message)
+        self.parameter = parameter
 
 
 T = TypeVar("T")
@@ -120,6 +128,34 @@ def load_parameter_files(paths: Iterable[str | Path]) -> dict[str, dict[str, Any
             key = str(node).lstrip("/")
             merged[key] = _deep_merge(merged.get(key, {}), params)
     return merged
+
+
+def parameter_origin(paths: Iterable[str | Path], node_name: str, dotted: str) -> Path | None:
+    """The parameter file whose value of ``dotted`` node ``node_name`` gets (None: none sets it).
+
+    As :func:`load_parameters` merges: the last file whose node section sets it,
+    else the last whose ``/**`` section does.
+    """
+    node = node_name.lstrip("/")
+    own = shared = None
+    for path in _expand(paths):
+        sections = load_parameter_files([path])
+        if dotted in flatten(sections.get(node, {})):
+            own = path
+        if dotted in flatten(sections.get("**", {})):
+            shared = path
+    return own or shared
+
+
+def located(exc: ConfigError, paths: Iterable[str | Path], node_name: str) -> ConfigError:
+    """``exc`` with the file that set its parameter in front (``exc`` itself if none did)."""
+    name = getattr(exc, "parameter", None)
+    if not name:
+        return exc
+    origin = parameter_origin(paths, node_name, name)
+    if origin is None or str(exc).startswith(str(origin)):
+        return exc
+    return ConfigError(f"{origin}: {exc}", parameter=name)
 
 
 def load_parameters(paths: Iterable[str | Path], node_name: str) -> dict[str, Any]:
@@ -254,7 +290,8 @@ def _build(cls: type, params: dict[str, Any], source: str, prefix: str) -> Any:
     unknown = sorted(set(params) - names)
     if unknown:
         raise ConfigError(
-            f"{source}: unknown parameter {prefix}{unknown[0]} (known: {', '.join(sorted(names))})"
+            f"{source}: unknown parameter {prefix}{unknown[0]} (known: {', '.join(sorted(names))})",
+            parameter=f"{prefix}{unknown[0]}",
         )
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
@@ -265,12 +302,17 @@ def _build(cls: type, params: dict[str, Any], source: str, prefix: str) -> Any:
         hint = hints.get(f.name)
         if dataclasses.is_dataclass(hint):
             if not isinstance(value, Mapping):
-                raise ConfigError(f"{source}: {name}: expected a group of parameters")
+                raise ConfigError(
+                    f"{source}: {name}: expected a group of parameters", parameter=name
+                )
             kwargs[f.name] = _build(hint, dict(value), source, name + ".")
             continue
-        value = _coerce(value, hint, f"{source}: {name}")
-        meta = f.metadata.get(_META, {})
-        _check_range(value, meta, f"{source}: {name}")
+        try:
+            value = _coerce(value, hint, f"{source}: {name}")
+            _check_range(value, f.metadata.get(_META, {}), f"{source}: {name}")
+        except ConfigError as exc:
+            exc.parameter = exc.parameter or name
+            raise
         kwargs[f.name] = value
     try:
         return cls(**kwargs)

@@ -633,17 +633,22 @@ class NodeSettings:
     shared: Any = None  # logic.SharedParams: the /** cameras and calib_dir
 
 
-def node_settings(config_paths: Sequence[str | Path] | None) -> dict[str, NodeSettings]:
+def node_settings(
+    config_paths: Sequence[str | Path] | None, nodes: Sequence[str] | None = None
+) -> dict[str, NodeSettings]:
     """The detector, associator and tracker nodes' settings from ROS 2 parameter files.
 
     Each node's parameters (``/**`` then its own section) are split into the
     groups the node declares (:class:`~.ros.params.SettingsGroup`: shared, the
-    node's own, its stage's), exactly as the node does; names no group owns are
-    listed in ``ignored`` (a ROS node would not declare them either).
-    ``config_paths`` None means the package's ``config/``.
+    node's own, its stage's), exactly as the node does. A name of the node's own
+    section that no group owns is a typo (CONTRACTS: bad input is refused);
+    names of ``/**`` that no group owns are other nodes' (``capture``'s sources,
+    say) and listed in ``ignored``. ``config_paths`` None means the package's
+    ``config/``; ``nodes``: only these (default: all three).
 
     Raises:
-        ConfigError: a file is unreadable or a value is invalid (names file and parameter).
+        ConfigError: a file is unreadable, a value is invalid or a node section
+            holds a name its node does not declare (naming the file and parameter).
     """
     from . import association, detection, tracking
     from .ros import logic
@@ -665,13 +670,28 @@ def node_settings(config_paths: Sequence[str | Path] | None) -> dict[str, NodeSe
         ),
     }
     out: dict[str, NodeSettings] = {}
+    files = config_mod.load_parameter_files(paths) if paths else {}
     for node, (node_cls, stage_cls) in spec.items():
+        if nodes is not None and node not in nodes:
+            continue
         flat = config_mod.flatten(config_mod.load_parameters(paths, node)) if paths else {}
         groups = [SettingsGroup(logic.SharedParams, node), SettingsGroup(node_cls, node)]
         if stage_cls is not None:
             groups.append(SettingsGroup(stage_cls, node))
-        for group in groups:
-            group.load(flat)
+        try:
+            for group in groups:
+                group.load(flat)
+        except config_mod.ConfigError as exc:
+            raise config_mod.located(exc, paths, node) from exc
+        own = config_mod.flatten(files.get(node, {}))
+        typo = sorted(k for k in own if not any(g.owns(k) for g in groups))
+        if typo:
+            where = config_mod.parameter_origin(paths, node, typo[0])
+            raise config_mod.ConfigError(
+                f"{where}: {node}: unknown parameter {typo[0]} (the {node} node and its stage"
+                " declare no such name)",
+                parameter=typo[0],
+            )
         ignored = tuple(sorted(k for k in flat if not any(g.owns(k) for g in groups)))
         stage = groups[2].settings if stage_cls is not None else {}
         out[node] = NodeSettings(groups[1].settings, stage, ignored, groups[0].settings)

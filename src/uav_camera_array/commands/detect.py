@@ -173,6 +173,12 @@ def _detector_params(config: list[Path] | None, method: str | None) -> dict:
         from ..pipeline import default_config_paths
 
         paths = default_config_paths()
+    if paths:
+        # The node's settings as the node (and replay) builds them: a bad value or a
+        # name the node does not declare is refused here, naming the file.
+        from ..pipeline import node_settings
+
+        node_settings(paths, nodes=[NODE])
     params = unflatten(load_parameters(paths, NODE)) if paths else {}
     # The node also has its own (ROS-side) settings in that section; the detector
     # takes only its own keys.

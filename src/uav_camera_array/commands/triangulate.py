@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import load_parameter_files
+from ..config import load_parameter_files, located
 from ..csvio import CsvError, RawWriter, ReadStats, TrackWriter, read_detections
 from ..progress import Progress
 
@@ -109,8 +109,22 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--max-bad-rows: expected 0 or more, got {args.max_bad_rows}")
     rig = load_rig(args.calib)
     assoc_params, tracker_params = load_stage_parameters(args.config)
-    tracker = TrackerStage(rig, tracker_params)
-    associator = AssociatorStage(rig, assoc_params, predictor=None if args.raw else tracker.predict)
+    if args.config is None:
+        from ..pipeline import default_config_paths
+
+        paths = default_config_paths()
+    else:
+        paths = list(args.config)
+    try:
+        tracker = TrackerStage(rig, tracker_params)
+    except ConfigError as exc:  # the file that set the bad value, in front
+        raise located(exc, paths, TRACKER_NODE) from exc
+    try:
+        associator = AssociatorStage(
+            rig, assoc_params, predictor=None if args.raw else tracker.predict
+        )
+    except ConfigError as exc:
+        raise located(exc, paths, ASSOCIATOR_NODE) from exc
     frames, stats = read_frames(args.detections, rig.names, args.max_bad_rows)
     for w in stats.warnings[:3]:
         print(f"uav-camera-array: warning: skipped {w}", file=sys.stderr)

@@ -158,7 +158,8 @@ def test_raw_images_sqlite3_duration_and_seed_options(tmp_path, scenario_file):
 
 def test_existing_output_is_refused_unless_forced(tmp_path, scenario_file, bag, capsys):
     assert main(["simulate", str(scenario_file), "-o", str(bag)]) == 2
-    assert "exists already" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exists already" in err[0] and "--force" in err[0]
     assert (
         main(["simulate", str(scenario_file), "-o", str(bag), "--force", "--duration", "0.2"]) == 0
     )

@@ -142,8 +142,8 @@ def test_a_refused_tcp_connection_fails_at_once_with_one_line(tracks_csv, fast_c
     args = ["uplink", str(tracks_csv), "--connection", f"tcp:127.0.0.1:{port}"]
     assert main([*args, "--config", str(fast_config)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert not any("WARNING" in line for line in err)
-    assert err[-1].startswith(f"uav-camera-array: --connection: cannot open tcp:127.0.0.1:{port}")
+    assert len(err) == 1, err  # the refusal only: nothing said of sending first
+    assert err[0].startswith(f"uav-camera-array: --connection: cannot open tcp:127.0.0.1:{port}")
 
 
 def test_an_absent_track_is_refused_before_the_link_opens(tracks_csv, fast_config, capsys):

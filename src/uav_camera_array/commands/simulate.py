@@ -172,6 +172,11 @@ def run(args: argparse.Namespace) -> int:
         else None
     )
     out: Path = args.out
+    if out.exists() and not args.force:
+        raise BagError(
+            f"{out}: exists already; remove it, choose another output path, or --force "
+            "to replace a bag folder"
+        )
     if out.exists() and args.force:
         # only ever delete something that is recognisably a bag folder
         if not (out / "metadata.yaml").is_file():

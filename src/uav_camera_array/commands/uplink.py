@@ -132,7 +132,6 @@ def run(args: argparse.Namespace) -> int:
     settings = config.from_parameters(UplinkParams, params, source)
 
     track, rows = _choose_track(args.tracks, args.track)
-    print(f"uplink: sending track {track} ({rows} rows) from {args.tracks}", file=sys.stderr)
 
     uplink = Uplink(settings)
     # The ROS node retries a connection that will not open; a bench replay fails at
@@ -147,6 +146,8 @@ def run(args: argparse.Namespace) -> int:
     if not uplink.link.is_open:
         uplink.close()
         raise UplinkCommandError(f"--connection: {uplink.link.last_error or 'cannot open'}")
+    # Said once the link is open: a refusal above is then the only line printed.
+    print(f"uplink: sending track {track} ({rows} rows) from {args.tracks}", file=sys.stderr)
     try:
         if args.wait > 0:
             deadline = time.monotonic() + args.wait

@@ -291,3 +291,13 @@ def test_a_misspelt_parameter_in_a_node_section_is_refused_naming_the_file(
     shared = tmp_path / "shared.yaml"
     shared.write_text("/**:\n  ros__parameters:\n    sources: [sim]\n")
     assert main([*argv, "-o", str(tmp_path / "c"), "--config", str(shared)]) == 0
+
+
+def test_an_output_path_that_is_a_file_is_refused_saying_so(flight, tmp_path, capsys):
+    bag, calib = flight
+    out = tmp_path / "tracks.csv"
+    out.write_text("stamp,track_id\n")
+    assert main(["replay", str(bag), "--calib", str(calib), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{out}: is a file, not a folder" in err[0]
+    assert out.read_text() == "stamp,track_id\n"

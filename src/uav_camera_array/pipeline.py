@@ -817,6 +817,8 @@ def check_output_folder(
             OUT/ is a non-empty folder without an earlier replay's report.json
             and ``force`` is false.
     """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ReplayError(f"{out_dir}: is a file, not a folder; -o names the output folder")
     out_r = out_dir.resolve()
     ours = {out_r / name for name in _output_names()}
     for what, path in inputs:

@@ -557,3 +557,26 @@ def test_selfcal_frame_id_option_overrides_the_default_of_either_scale():
     assert (
         frame_id(parse([*base, "--baseline", "cam1", "cam2", "5", "--frame-id", "site"])) == "site"
     )
+
+
+def test_selfcal_summary_says_what_the_rms_is_and_marks_a_round_stopped_at_the_limit():
+    from types import SimpleNamespace
+
+    from uav_camera_array.commands.calibrate_selfcal import format_report
+
+    def round_(converged):
+        return {"cameras": ["cam0", "cam1"], "n_sightings": 1596, "n_parameters": 1214,
+                "initial_rms_px": 0.033, "final_rms_px": 0.041, "seconds": 0.5,
+                "converged": converged}  # fmt: skip
+
+    result = SimpleNamespace(
+        cameras={}, reports={}, reference="cam0", status="ok", warnings=[],
+        stats={"adjustment_rounds": [round_(False), round_(True)]},
+    )  # fmt: skip
+    lines = format_report(result).splitlines()
+    rounds = [line for line in lines if line.startswith("adjustment cam0+cam1")]
+    assert "(stopped at the iteration limit)" in rounds[0]
+    assert "iteration limit" not in rounds[1]
+    legend = [line for line in lines if line.startswith("adjustment rounds:")]
+    assert len(legend) == 1 and "reprojection error over all" in legend[0]
+    assert "acceleration prior" in legend[0]

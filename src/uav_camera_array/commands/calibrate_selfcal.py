@@ -276,13 +276,31 @@ def format_report(result: SelfCalResult) -> str:
         f"status: {result.status}"
         + (f": {len(result.warnings)} warning(s) on stderr" if result.warnings else "")
     )
-    for info in result.stats.get("adjustment_rounds", []):
+    rounds = result.stats.get("adjustment_rounds", [])
+    if rounds:
+        # the rms alone can rise over a round: it is only the reprojection part of
+        # what the round minimises, which also holds the flight's acceleration prior
+        lines.append(
+            "adjustment rounds: rms = reprojection error over all the round's sightings, "
+            "unweighted, before -> after; each round minimises it (Huber-weighted) plus the "
+            "flight's acceleration prior, so it can rise while the fit improves"
+        )
+    for info in rounds:
+        limit = " (stopped at the iteration limit)" if _stopped_at_limit(info) else ""
         lines.append(
             f"adjustment {'+'.join(info['cameras'])}: {info['n_sightings']} sightings, "
             f"{info['n_parameters']} parameters, rms {info['initial_rms_px']:.3f} -> "
-            f"{info['final_rms_px']:.3f} px in {info['seconds']:.2f} s"
+            f"{info['final_rms_px']:.3f} px{limit} in {info['seconds']:.2f} s"
         )
     return "\n".join(lines)
+
+
+def _stopped_at_limit(info: dict) -> bool:
+    """Whether an adjustment round ended at ``max_nfev`` rather than converging (the
+    LM solver says ``converged``; SciPy's trf ``status`` 0 is the evaluation limit)."""
+    if "converged" in info:
+        return not info["converged"]
+    return info.get("status") == 0
 
 
 def run(

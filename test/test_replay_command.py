@@ -301,3 +301,37 @@ def test_an_output_path_that_is_a_file_is_refused_saying_so(flight, tmp_path, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{out}: is a file, not a folder" in err[0]
     assert out.read_text() == "stamp,track_id\n"
+
+
+def test_a_calibration_not_in_map_warns_that_the_accuracy_means_nothing(flight, tmp_path):
+    import shutil
+
+    bag, calib = flight
+    local = tmp_path / "calib"
+    shutil.copytree(calib, local)
+    ext = local / "extrinsics.yaml"
+    ext.write_text(ext.read_text().replace("frame_id: map", "frame_id: selfcal_cam0"))
+    out = tmp_path / "out"
+    assert (
+        main(["replay", str(bag), "--calib", str(local), "-o", str(out), "--no-bag", "--no-plots"])
+        == 0
+    )
+    warnings = json.loads((out / "report.json").read_text())["warnings"]
+    assert any("'selfcal_cam0', not 'map'" in w for w in warnings), warnings
+    assert (
+        main(
+            [
+                "replay",
+                str(bag),
+                "--calib",
+                str(calib),
+                "-o",
+                str(tmp_path / "o2"),
+                "--no-bag",
+                "--no-plots",
+            ]
+        )
+        == 0
+    )
+    warnings = json.loads((tmp_path / "o2" / "report.json").read_text())["warnings"]
+    assert not any("not 'map'" in w for w in warnings)

@@ -997,6 +997,14 @@ def replay(
         # Without a frame there is no track to draw: the scores (all misses) are
         # kept in the report, the plots would only show the truth.
         plots = plots and not unusable
+        if rig.frame_id != "map" and (truth_csv is not None or run.truth_rows):
+            # Ground truth is in map (the simulator's, a survey's); tracks in the
+            # calibration's frame (a --baseline self-calibration's local one, say).
+            run.stats.warn(
+                f"{calib}: the calibration's world frame is {rig.frame_id!r}, not 'map': the "
+                "tracks are in that frame, so their accuracy against the map-frame ground "
+                "truth says nothing"
+            )
         _evaluate_into(result, run.truth_rows, run.track_rows, truth_csv, plots, run.stats)
     report["warnings"] = list(run.stats.warnings)
     _write_report(out_dir / "report.json", report)

@@ -306,7 +306,16 @@ def test_selfcal_shows_each_stage_on_stderr_and_the_same_results(tmp_path):
         return re.sub(r" in \d+\.\d+ s$", "", text, flags=re.M)
 
     assert rc == 0 and untimed(out) == untimed(quiet_out)
-    assert (tmp_path / "out" / "extrinsics.yaml").read_bytes() == written
+    # The same calibration (to rounding: OpenCV's RANSAC may split its work over
+    # threads differently from run to run on some builds).
+    again = (tmp_path / "out" / "extrinsics.yaml").read_bytes()
+    if again != written:
+        (tmp_path / "first.yaml").write_bytes(written)
+        _, first = load_extrinsics(tmp_path / "first.yaml")
+        _, second = load_extrinsics(tmp_path / "out" / "extrinsics.yaml")
+        for name in first:
+            assert np.allclose(first[name].position, second[name].position, atol=1e-9)
+            assert np.allclose(first[name].rotation, second[name].rotation, atol=1e-9)
     full = "[" + "#" * 24 + "]"
     # four cameras: two in the initial pair, two registered against its trajectory
     expected = [

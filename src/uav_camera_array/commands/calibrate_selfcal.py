@@ -266,7 +266,8 @@ def format_report(result: SelfCalResult) -> str:
     ]
     for name, cam in result.cameras.items():
         r = result.reports[name]
-        pos = ", ".join(f"{x:9.3f}" for x in cam.center)
+        # round(x, 3) + 0.0: a coordinate that is 0 up to rounding prints 0.000, not -0.000
+        pos = ", ".join(f"{round(float(x), 3) + 0.0:9.3f}" for x in cam.center)
         lines.append(
             f"{name:<10} {r.n_sightings:>9} {r.n_inliers:>8} {r.rms_px:7.3f} {r.offset:+9.4f} "
             f"{1e6 * r.rate:+9.1f}  {pos:>30}"

@@ -104,6 +104,10 @@ def test_round_trip_through_plain_parameters():
     [
         ("detector: [1, 2", "not valid YAML (line 1): expected ','"),
         (
+            "detector:\n  ros__parameters:\n    threshold: 3\n    threshold: 4\n",
+            "not valid YAML (line 4): duplicate key 'threshold'",
+        ),
+        (
             "detector:\n  ros__parameters:\n\tthreshold: 3\n",
             "not valid YAML (line 3): found character",
         ),

@@ -87,6 +87,35 @@ def param(
     return dataclasses.field(default=default, metadata=meta)
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """Safe loader that refuses duplicate keys (PyYAML keeps the last one silently)."""
+
+
+def _construct_mapping(
+    loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False
+) -> dict:
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r}", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load`` that refuses a key repeated in one mapping (a typo, not a value).
+
+    Raises ``yaml.YAMLError`` (the duplicate's line in its mark) like ``safe_load``.
+    """
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def yaml_problem(exc: yaml.YAMLError) -> str:
     """One line for a YAML syntax error: `` (line N): problem`` (PyYAML's first line when it has no mark).
 
@@ -108,7 +137,7 @@ def load_parameter_files(paths: Iterable[str | Path]) -> dict[str, dict[str, Any
     merged: dict[str, dict[str, Any]] = {}
     for path in _expand(paths):
         try:
-            doc = yaml.safe_load(path.read_text())
+            doc = load_yaml(path.read_text())
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
         except yaml.YAMLError as exc:

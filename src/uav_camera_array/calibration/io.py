@@ -38,7 +38,7 @@ import numpy as np
 import yaml
 
 from ..camera import MODELS, N_COEFFS, Camera, CameraError, Intrinsics, Pose
-from ..config import yaml_problem
+from ..config import load_yaml, yaml_problem
 from ..errors import UserError
 
 log = logging.getLogger(__name__)
@@ -57,27 +57,6 @@ class CalibrationError(UserError, ValueError):
 # ----------------------------------------------------------------- YAML helpers
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """Safe loader that refuses duplicate keys (PyYAML keeps the last one silently)."""
-
-
-def _construct_mapping(
-    loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False
-) -> dict:
-    seen = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=deep)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"duplicate key {key!r}", key_node.start_mark
-            )
-        seen.add(key)
-    return loader.construct_mapping(node, deep=deep)
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-
-
 def _read_yaml(path: Path) -> Any:
     try:
         text = path.read_text()
@@ -86,7 +65,7 @@ def _read_yaml(path: Path) -> Any:
     except OSError as exc:
         raise CalibrationError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        return load_yaml(text)
     except yaml.YAMLError as exc:
         raise CalibrationError(f"{path}: not valid YAML{yaml_problem(exc)}") from exc
 

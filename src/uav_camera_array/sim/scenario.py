@@ -60,7 +60,7 @@ import numpy as np
 import yaml
 
 from ..camera import MODELS, N_COEFFS, Camera, Intrinsics, Pose
-from ..config import yaml_problem
+from ..config import load_yaml, yaml_problem
 from ..errors import UserError
 from .trajectory import Circle, GlideSlope, Trajectory, TrajectoryError, Waypoints
 
@@ -593,7 +593,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and check a scenario YAML file. Raises :class:`ScenarioError` naming the file."""
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = load_yaml(path.read_text())
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     except yaml.YAMLError as exc:

@@ -362,7 +362,7 @@ def test_bag_without_inputs_for_the_calibrated_cameras_is_an_error(tmp_path):
         replay(tmp_path / "bag", tmp_path / "calib", tmp_path / "out")
 
 
-def test_images_whose_size_disagrees_with_the_calibration_are_counted_and_skipped(tmp_path):
+def test_images_whose_size_disagrees_with_the_calibration_are_counted_and_skipped(tmp_path, caplog):
     calibrated = rig_of()
     # cam2 delivers 640x480 frames although calibrated for 320x240.
     wrong = Rig(
@@ -380,6 +380,8 @@ def test_images_whose_size_disagrees_with_the_calibration_are_counted_and_skippe
     assert result.report["drops"]["image_size_mismatch"] == {"cam2": 20}
     assert "cam2" not in result.report["counts"]["frames"]
     assert sum("cam2" in w and "640" in w for w in result.report["warnings"]) == 1
+    # Logged too (other cameras' frames were used: it is news, not the outcome).
+    assert sum("cam2" in r.getMessage() and "640" in r.getMessage() for r in caplog.records) == 1
     # Two good views still triangulate.
     assert result.report["counts"]["track_rows"] > 0
 

@@ -163,7 +163,7 @@ def test_an_evaluation_without_a_match_prints_n_a_not_nan(flight, tmp_path, caps
     assert "RMSE x n/a, y n/a, z n/a, 3D n/a; MOTP n/a" in text and "nan" not in text
 
 
-def test_a_calibration_that_fits_no_stream_exits_2_after_recording_why(tmp_path, capsys):
+def test_a_calibration_that_fits_no_stream_exits_2_after_recording_why(tmp_path, capsys, caplog):
     from test_pipeline import rig_of
 
     from uav_camera_array.calibration.io import Rig, save_rig
@@ -187,6 +187,10 @@ def test_a_calibration_that_fits_no_stream_exits_2_after_recording_why(tmp_path,
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "failed" and "no usable frames" in report["error"]
     assert (out / "bag" / "metadata.yaml").is_file()
+    # The per-camera size warnings are in the report, not logged before the one line
+    # that already says it all.
+    assert any("such frames are skipped" in w for w in report["warnings"])
+    assert not any("such frames are skipped" in r.getMessage() for r in caplog.records)
 
 
 def test_the_summary_lists_the_cameras_that_had_a_stream(flight, tmp_path, capsys):

@@ -203,15 +203,27 @@ class ReplayStats:
     undeserializable: int = 0
     late_frames: int = 0
     warnings: list[str] = field(default_factory=list)
+    # Frame-size warnings held until some camera's frame is used: when none ever is,
+    # the run's one-line error says it all (they still go to the report).
+    held: list[str] | None = field(default_factory=list)
     first_stamp: float | None = None
     last_stamp: float | None = None
     wall_s: float = 0.0
 
-    def warn(self, message: str) -> None:
-        """Log and keep the first few warnings for the report."""
-        log.warning(message)
+    def warn(self, message: str, hold: bool = False) -> None:
+        """Log and keep the first few warnings for the report; ``hold``: log later (:meth:`release`)."""
+        if hold and self.held is not None:
+            self.held.append(message)
+        else:
+            log.warning(message)
         if len(self.warnings) < 50:
             self.warnings.append(message)
+
+    def release(self) -> None:
+        """Log the held warnings now, and any later ones at once."""
+        for message in self.held or ():
+            log.warning(message)
+        self.held = None
 
     def stamp(self, t: float) -> None:
         if self.first_stamp is None or t < self.first_stamp:
@@ -968,6 +980,8 @@ def replay(
     # A run that could use no frame at all (every stream of the wrong size, say)
     # produced nothing to track or score: a failure, not an "ok" with NaN accuracy.
     unusable = run.error is None and not sum(run.stats.frames.values())
+    if not unusable:
+        run.stats.release()  # (a run that failed otherwise still shows them)
     if unusable:
         run.error = ReplayError(_no_usable_frames(bag, rig, run.cameras, plan, run.stats))
     report = {
@@ -1242,7 +1256,8 @@ class _ReplayRun:
                 topic = self._image_topic[result.camera]
                 stats.warn(
                     f"{self.bag}: {topic}: {_one_line_text(result.message)} "
-                    "(such frames are skipped and counted)"
+                    "(such frames are skipped and counted)",
+                    hold=result.problem == "size",
                 )
             counter[result.camera] += 1
             return
@@ -1255,6 +1270,8 @@ class _ReplayRun:
         except UserError as exc:
             self._bad_message(self.logic.detections_topic(result.camera), str(exc))
             return
+        if stats.held is not None:
+            stats.release()  # a frame is used: the size warnings are news, not the outcome
         stats.frames[frame.camera] += 1
         stats.detections += len(frame)
         t0 = time.perf_counter()

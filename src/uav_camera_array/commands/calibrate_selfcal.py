@@ -114,7 +114,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="largest clock offset between cameras searched (s)",
     )  # fmt: skip
     parser.add_argument(
-        "--config", type=Path, action="append", default=[], metavar="FILE",
+        "--config", type=Path, action="append", default=[], metavar="FILE|DIR",
         help=f"ROS 2 parameter file or folder (e.g. config/) with a '{NODE}' section; its "
         "shared '/**' names that selfcal does not use are ignored (repeatable)",
     )  # fmt: skip

@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "uplink",
         help="stream a recorded tracks CSV to an autopilot over MAVLink at its recorded rate",
-        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
+        description=__doc__.split("\n\n", 1)[1].replace("``", "") if __doc__ else None,
     )
     parser.add_argument(
         "tracks", type=Path, metavar="TRACKS.csv", help="tracks CSV (stamp,track_id,x,y,z,...)"

@@ -192,7 +192,11 @@ def load_parameters(paths: Iterable[str | Path], node_name: str) -> dict[str, An
 
     ``/**`` (every node) applies first, then the node's own section.
     """
-    files = load_parameter_files(paths)
+    return node_parameters(load_parameter_files(paths), node_name)
+
+
+def node_parameters(files: Mapping[str, Mapping[str, Any]], node_name: str) -> dict[str, Any]:
+    """:func:`load_parameters` from files already read by :func:`load_parameter_files`."""
     out = _deep_merge({}, files.get("**", {}))
     return _deep_merge(out, files.get(node_name.lstrip("/"), {}))
 

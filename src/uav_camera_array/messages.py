@@ -574,12 +574,16 @@ def _does_not_fit(what: str, name: str, value: Any, kind: str) -> MessageError:
 
 
 def _int64_column(values: Sequence[int], name: str, kind: str, what: str) -> np.ndarray:
-    """Python ints (track ids) as int64, refusing any outside ``kind`` before NumPy overflows."""
-    info = np.iinfo(kind)
-    for value in values:
-        if not info.min <= int(value) <= info.max:
-            raise _does_not_fit(what, name, int(value), kind)
-    return np.array([int(v) for v in values], dtype=np.int64)
+    """Python ints (track ids) as int64; one beyond int64 is refused as not fitting ``kind``.
+
+    (The range of ``kind`` itself is checked where the field is packed.)
+    """
+    try:
+        return np.array(values, dtype=np.int64)
+    except OverflowError:
+        info = np.iinfo(kind)
+        value = next(int(v) for v in values if not info.min <= int(v) <= info.max)
+        raise _does_not_fit(what, name, value, kind) from None
 
 
 def _integer_column(values: Any, kind: str, name: str, what: str) -> np.ndarray:

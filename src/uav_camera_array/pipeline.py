@@ -686,7 +686,7 @@ def node_settings(
     for node, (node_cls, stage_cls) in spec.items():
         if nodes is not None and node not in nodes:
             continue
-        flat = config_mod.flatten(config_mod.load_parameters(paths, node)) if paths else {}
+        flat = config_mod.flatten(config_mod.node_parameters(files, node))
         groups = [SettingsGroup(logic.SharedParams, node), SettingsGroup(node_cls, node)]
         if stage_cls is not None:
             groups.append(SettingsGroup(stage_cls, node))

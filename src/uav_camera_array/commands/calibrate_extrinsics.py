@@ -101,21 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="PX",
         help="with --initial: a spot farther than this from a projection is not that point",
     )
-    parser.add_argument(
-        "-o",
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="output folder: extrinsics.yaml and each placed camera's <camera>.yaml, a "
-        "complete calib/ folder (default --calib, which must not hold an extrinsics.yaml "
-        "yet unless --force)",
-    )
-    parser.add_argument(
-        "--force",
-        action="store_true",
-        help="without -o: overwrite --calib's existing extrinsics.yaml",
-    )
+    add_output_options(parser)
     parser.add_argument("--frame-id", default="map", help="world frame of the control points")
     parser.set_defaults(func=run)
 
@@ -141,6 +127,25 @@ def calibrated_cameras(calib: Path) -> list[str]:
     if not names:
         raise ExtrinsicsError(f"{calib}: no camera_info files (<camera>.yaml)")
     return names
+
+
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """``-o DIR`` and ``--force`` of the steps that write a calib/ folder (see :func:`output_folder`)."""
+    parser.add_argument(
+        "-o",
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output folder: extrinsics.yaml and each placed camera's <camera>.yaml, a "
+        "complete calib/ folder (default --calib, which must not hold an extrinsics.yaml "
+        "yet unless --force)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="without -o: overwrite --calib's existing extrinsics.yaml",
+    )
 
 
 def output_folder(

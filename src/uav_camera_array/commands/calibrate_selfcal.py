@@ -50,7 +50,7 @@ from ..config import (
 )
 from ..csvio import read_detections
 from ..progress import StageProgress
-from .calibrate_extrinsics import output_folder, write_intrinsics
+from .calibrate_extrinsics import add_output_options, output_folder, write_intrinsics
 
 REPORT_FILE = "selfcal_report.json"
 PLOT_FILE = "selfcal.png"
@@ -89,21 +89,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="CSV",
         help="surveyed camera positions name,x,y,z of >= 3 cameras (scale and world frame)",
     )
-    parser.add_argument(
-        "-o",
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="output folder: extrinsics.yaml and each placed camera's <camera>.yaml, a "
-        "complete calib/ folder (default --calib, which must not hold an extrinsics.yaml "
-        "yet unless --force)",
-    )
-    parser.add_argument(
-        "--force",
-        action="store_true",
-        help="without -o: overwrite --calib's existing extrinsics.yaml",
-    )
+    add_output_options(parser)
     parser.add_argument(
         "--refine-intrinsics",
         action="store_true",
